@@ -1,0 +1,1 @@
+//! Shared ROS 2 node glue for the HITL-TAMP nodes.

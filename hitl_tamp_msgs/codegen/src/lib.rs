@@ -1,0 +1,1 @@
+//! Generator of Rust types from ROS 2 interface files.

@@ -1,0 +1,1 @@
+//! HITL-TAMP ROS 2 interfaces.

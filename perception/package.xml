@@ -1,0 +1,13 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>perception</name>
+  <version>0.1.0</version>
+  <description>Object pose estimation from a coloured point cloud (RANSAC, DBSCAN, colour association, ICP).</description>
+  <maintainer email="maintainers@hitl-tamp.invalid">HITL-TAMP maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <export>
+    <build_type>ament_cargo</build_type>
+  </export>
+</package>

@@ -1,0 +1,13 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tamp_planner</name>
+  <version>0.1.0</version>
+  <description>PDDLStream-style task and motion planner with human actions, served as /plan_tamp.</description>
+  <maintainer email="maintainers@hitl-tamp.invalid">HITL-TAMP maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <export>
+    <build_type>ament_cargo</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+//! Integration tests and the launch-less harness of HITL-TAMP.
