@@ -1,1 +1,23 @@
-//! Shared ROS 2 node glue for the HITL-TAMP nodes.
+//! Shared ROS 2 node glue for the HITL-TAMP nodes: the one place for what every node needs, so
+//! that no node copies it.
+//!
+//! Pure parts (no DDS, always built):
+//! - [`args`]: the `--ros-args` syntax (`-r`, `-p`, `--params-file`, `--log-level`, ...);
+//! - [`names`]: name validation and expansion (namespace, `~`, substitutions);
+//! - [`params`]: parameter declarations with type, default, units, range and description;
+//!   checked values from `-p` and params files;
+//! - [`config`]: a node's whole start-up configuration ([`config::init`]), `--help`;
+//! - [`domain`]: the domain id from `ROS_DOMAIN_ID`;
+//! - [`isolation`]: the guard that keeps test and demo participants off real networks.
+//!
+//! DDS parts (feature `ros2-client`, on by default): [`qos`] presets and [`node`]
+//! (context and node creation from a [`config::NodeConfig`], logging set-up).
+//!
+//! See the crate's README for the conventions every node follows.
+
+pub mod args;
+pub mod config;
+pub mod domain;
+pub mod isolation;
+pub mod names;
+pub mod params;
