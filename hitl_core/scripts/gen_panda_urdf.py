@@ -7,7 +7,9 @@ committed files differ from what this script would write; the Rust test
 
 Choices (see hitl_core/README.md):
 - Arm joints: origins/axes from `kinematic_chain_urdf` (franka_description values), limits from
-  `joint_limits.franka_datasheet` (position, velocity, effort, acceleration, jerk).
+  `joint_limits.franka_datasheet` (position, velocity, effort). Acceleration and jerk limits
+  need URDF 1.2, which urdfdom (robot_state_publisher) rejects, so the file stays URDF 1.0 and
+  those limits live in hitl_core::panda as constants (checked against the facts by a test).
 - Fingers: franka_description's prismatic joints (hand z +0.0584, +/-y, 0..0.04 m, the second one
   mimics the first), not the MotionBenchMaker fixed fingers, so the gripper can open and close.
 - TCP: `panda_hand_tcp` = panda_hand * Trans(0, 0, 0.1034) (franka_description).
@@ -102,8 +104,7 @@ def generate(facts: dict) -> tuple[str, str]:
             f'    <child link="{j["child"]}"/>',
             f'    <axis xyz="{vec(j["axis"])}"/>',
             f'    <limit lower="{fmt(lim["position_lower"][i])}" upper="{fmt(lim["position_upper"][i])}"'
-            f' effort="{fmt(lim["effort"][i])}" velocity="{fmt(lim["velocity"][i])}"'
-            f' acceleration="{fmt(lim["acceleration"][i])}" jerk="{fmt(lim["jerk"][i])}"/>',
+            f' effort="{fmt(lim["effort"][i])}" velocity="{fmt(lim["velocity"][i])}"/>',
             "  </joint>",
         ]
     for name in ("panda_joint8", "panda_hand_joint"):

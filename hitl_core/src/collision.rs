@@ -415,6 +415,13 @@ pub struct CollisionWorld {
     held: Option<Held>,
 }
 
+/// Whether an AABB gap proves a pair cannot beat `best`: the gap bounds the distance from
+/// below only when it is positive (overlapping boxes say nothing about penetration depth).
+#[inline]
+fn aabb_prunes(gap: f64, best: f64) -> bool {
+    gap > 0.0 && gap >= best
+}
+
 #[inline]
 fn aabb_gap(a: &Aabb, b: &Aabb) -> f64 {
     let d = (a.min - b.max)
@@ -549,7 +556,12 @@ impl CollisionWorld {
         o.pose = pose;
         // Parts of one object are contiguous in `self.parts`, in the object's order.
         let o = &*o;
-        for (p, (local, _)) in self.parts.iter_mut().filter(|p| p.object == id.0).zip(&o.parts) {
+        for (p, (local, _)) in self
+            .parts
+            .iter_mut()
+            .filter(|p| p.object == id.0)
+            .zip(&o.parts)
+        {
             let world = pose * local;
             p.world_to_part = world.inverse();
             p.aabb = p.shape.aabb(&world);
@@ -761,13 +773,16 @@ impl CollisionWorld {
         s: &CollisionScratch,
     ) -> Option<(Body, Body)> {
         let r = &*self.robot;
+        // Boxes overlapping by less than a penetration allowance may still hold pairs that
+        // penetrate more (depth is not axis-aligned), so AABBs are never shrunk.
+        let aabb_margin = margin_m.max(0.0);
         // Robot links against the environment.
         for &l in &r.geom_links {
             let b = &s.bounds[l];
             let bb = b.aabb();
             let (lo, hi) = r.ranges[l];
             for p in &self.parts {
-                if !bb.intersects(&p.aabb, margin_m) || self.link_allowed(p.object, l) {
+                if !bb.intersects(&p.aabb, aabb_margin) || self.link_allowed(p.object, l) {
                     continue;
                 }
                 if p.shape.signed_distance(&(p.world_to_part * b.center)) - b.radius_m >= margin_m {
@@ -803,7 +818,7 @@ impl CollisionWorld {
             let hbb = hb.aabb();
             let held = Body::Held(ObjectId(h.object));
             for p in &self.parts {
-                if !hbb.intersects(&p.aabb, margin_m)
+                if !hbb.intersects(&p.aabb, aabb_margin)
                     || p.shape.signed_distance(&(p.world_to_part * hb.center)) - hb.radius_m
                         >= margin_m
                 {
@@ -868,7 +883,9 @@ impl CollisionWorld {
             let bb = b.aabb();
             let (lo, hi) = r.ranges[l];
             for p in &self.parts {
-                if self.link_allowed(p.object, l) || aabb_gap(&bb, &p.aabb) >= best.distance_m {
+                if self.link_allowed(p.object, l)
+                    || aabb_prunes(aabb_gap(&bb, &p.aabb), best.distance_m)
+                {
                     continue;
                 }
                 if p.shape.signed_distance(&(p.world_to_part * b.center)) - b.radius_m
@@ -909,7 +926,7 @@ impl CollisionWorld {
             let hbb = hb.aabb();
             let held = Body::Held(ObjectId(h.object));
             for p in &self.parts {
-                if aabb_gap(&hbb, &p.aabb) >= best.distance_m
+                if aabb_prunes(aabb_gap(&hbb, &p.aabb), best.distance_m)
                     || p.shape.signed_distance(&(p.world_to_part * hb.center)) - hb.radius_m
                         >= best.distance_m
                 {

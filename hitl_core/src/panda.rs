@@ -35,6 +35,13 @@ pub const READY: [f64; 7] = [
     std::f64::consts::FRAC_PI_4,
 ];
 
+/// Joint acceleration limits of the 7 arm joints, rad/s² (libfranka `kMaxJointAcceleration`,
+/// Panda/FER values; URDF 1.0 has no place for them).
+pub const ACCELERATION_LIMITS_RAD_PER_S2: [f64; 7] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
+/// Joint jerk limits of the 7 arm joints, rad/s³ (libfranka `kMaxJointJerk`).
+pub const JERK_LIMITS_RAD_PER_S3: [f64; 7] =
+    [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
+
 /// Errors loading the embedded description (they indicate a broken build, but are reported,
 /// not panicked on).
 #[derive(Debug, thiserror::Error)]

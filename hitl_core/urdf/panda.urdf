@@ -565,49 +565,49 @@
     <parent link="panda_link0"/>
     <child link="panda_link1"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-2.8973" upper="2.8973" effort="87.0" velocity="2.175" acceleration="15.0" jerk="7500.0"/>
+    <limit lower="-2.8973" upper="2.8973" effort="87.0" velocity="2.175"/>
   </joint>
   <joint name="panda_joint2" type="revolute">
     <origin xyz="0 0 0" rpy="-1.57079632679 0 0"/>
     <parent link="panda_link1"/>
     <child link="panda_link2"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-1.7628" upper="1.7628" effort="87.0" velocity="2.175" acceleration="7.5" jerk="3750.0"/>
+    <limit lower="-1.7628" upper="1.7628" effort="87.0" velocity="2.175"/>
   </joint>
   <joint name="panda_joint3" type="revolute">
     <origin xyz="0 -0.316 0" rpy="1.57079632679 0 0"/>
     <parent link="panda_link2"/>
     <child link="panda_link3"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-2.8973" upper="2.8973" effort="87.0" velocity="2.175" acceleration="10.0" jerk="5000.0"/>
+    <limit lower="-2.8973" upper="2.8973" effort="87.0" velocity="2.175"/>
   </joint>
   <joint name="panda_joint4" type="revolute">
     <origin xyz="0.0825 0 0" rpy="1.57079632679 0 0"/>
     <parent link="panda_link3"/>
     <child link="panda_link4"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-3.0718" upper="-0.0698" effort="87.0" velocity="2.175" acceleration="12.5" jerk="6250.0"/>
+    <limit lower="-3.0718" upper="-0.0698" effort="87.0" velocity="2.175"/>
   </joint>
   <joint name="panda_joint5" type="revolute">
     <origin xyz="-0.0825 0.384 0" rpy="-1.57079632679 0 0"/>
     <parent link="panda_link4"/>
     <child link="panda_link5"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-2.8973" upper="2.8973" effort="12.0" velocity="2.61" acceleration="15.0" jerk="7500.0"/>
+    <limit lower="-2.8973" upper="2.8973" effort="12.0" velocity="2.61"/>
   </joint>
   <joint name="panda_joint6" type="revolute">
     <origin xyz="0 0 0" rpy="1.57079632679 0 0"/>
     <parent link="panda_link5"/>
     <child link="panda_link6"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-0.0175" upper="3.7525" effort="12.0" velocity="2.61" acceleration="20.0" jerk="10000.0"/>
+    <limit lower="-0.0175" upper="3.7525" effort="12.0" velocity="2.61"/>
   </joint>
   <joint name="panda_joint7" type="revolute">
     <origin xyz="0.088 0 0" rpy="1.57079632679 0 0"/>
     <parent link="panda_link6"/>
     <child link="panda_link7"/>
     <axis xyz="0 0 1.0"/>
-    <limit lower="-2.8973" upper="2.8973" effort="12.0" velocity="2.61" acceleration="20.0" jerk="10000.0"/>
+    <limit lower="-2.8973" upper="2.8973" effort="12.0" velocity="2.61"/>
   </joint>
   <joint name="panda_joint8" type="fixed">
     <origin xyz="0 0 0.107" rpy="0 0 0"/>
