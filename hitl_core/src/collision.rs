@@ -537,7 +537,7 @@ impl CollisionWorld {
             .ok_or(CollisionError::UnknownObject(id))
     }
 
-    /// Moves a movable object.
+    /// Moves a movable object (not a fixture, not the held object).
     pub fn set_object_pose(&mut self, id: ObjectId, pose: Pose) -> Result<(), CollisionError> {
         let o = self
             .objects
@@ -546,6 +546,11 @@ impl CollisionWorld {
             .ok_or(CollisionError::UnknownObject(id))?;
         if o.kind == ObjectKind::Fixture {
             return Err(CollisionError::FixtureMoved(o.name.clone()));
+        }
+        if o.held {
+            return Err(CollisionError::Attachment(
+                "the held object moves with its link; detach it to place it",
+            ));
         }
         if !finite_pose(&pose) {
             return Err(CollisionError::NonFinitePose(format!(
@@ -670,6 +675,9 @@ impl CollisionWorld {
     /// Detaches the held object, leaving it at `object_pose` (usually the link pose at release
     /// times the grasp). Returns its id.
     pub fn detach(&mut self, object_pose: Pose) -> Result<ObjectId, CollisionError> {
+        if !finite_pose(&object_pose) {
+            return Err(CollisionError::NonFinitePose("detached object".into()));
+        }
         let h = self
             .held
             .take()
@@ -677,12 +685,6 @@ impl CollisionWorld {
         let o = self.objects[h.object].as_mut().expect("held objects exist");
         o.held = false;
         o.pose = object_pose;
-        if !finite_pose(&object_pose) {
-            return Err(CollisionError::NonFinitePose(format!(
-                "object {:?}",
-                o.name
-            )));
-        }
         self.rebuild_parts();
         Ok(ObjectId(h.object))
     }

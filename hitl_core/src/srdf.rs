@@ -319,3 +319,81 @@ impl Srdf {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SAMPLE: &str = r#"<?xml version="1.0"?>
+<robot name="r">
+  <virtual_joint name="v" type="fixed" parent_frame="world" child_link="a"/>
+  <group name="arm"><chain base_link="a" tip_link="b"/></group>
+  <group name="tool"><joint name="j"></joint><link name="b"/></group>
+  <end_effector name="ee" parent_link="b" group="tool"><!-- ignored --></end_effector>
+  <group_state name="home" group="arm"><joint name="j" value=" 0.5 "/></group_state>
+  <disable_collisions link1="a" link2="b" reason="Adjacent"></disable_collisions>
+</robot>"#;
+
+    #[test]
+    fn parses_groups_states_and_disabled_pairs() {
+        let s = Srdf::parse(SAMPLE).unwrap();
+        assert_eq!(s.robot_name, "r");
+        assert_eq!(
+            s.group("arm").unwrap().chains,
+            vec![("a".to_string(), "b".to_string())]
+        );
+        assert_eq!(s.group("tool").unwrap().joints, vec!["j".to_string()]);
+        assert_eq!(
+            s.group_state("arm", "home").unwrap().values,
+            vec![("j".to_string(), 0.5)]
+        );
+        assert_eq!(s.disabled_collisions.len(), 1);
+        assert_eq!(s.disabled_collisions[0].reason, "Adjacent");
+    }
+
+    #[test]
+    fn reports_bad_srdf() {
+        let e = Srdf::parse(r#"<robot><group_state name="s" group="g"><joint name="j" value="x"/></group_state></robot>"#)
+            .unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                SrdfError::Attribute {
+                    attribute: "value",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e = Srdf::parse(r#"<robot><disable_collisions link1="a"/></robot>"#).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                SrdfError::Attribute {
+                    attribute: "link2",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("missing"), "{e}");
+        let e = Srdf::parse("<robot><group name='g'>").unwrap_err();
+        assert!(matches!(e, SrdfError::Xml { .. }), "{e}");
+        let e = Srdf::parse("<model/>").unwrap_err();
+        assert!(matches!(e, SrdfError::Misplaced { .. }), "{e}");
+        let urdf = r#"<robot name="r"><link name="a"/><link name="b"/>
+            <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
+            <limit lower="-1" upper="1" velocity="1"/></joint></robot>"#;
+        let model = RobotModel::from_urdf_str(urdf).unwrap();
+        Srdf::parse(SAMPLE).unwrap().validate(&model).unwrap();
+        let bad =
+            Srdf::parse(r#"<robot><disable_collisions link1="a" link2="zz"/></robot>"#).unwrap();
+        assert_eq!(
+            bad.validate(&model).unwrap_err(),
+            SrdfError::Unknown {
+                what: "link",
+                name: "zz".into()
+            }
+        );
+    }
+}

@@ -215,6 +215,10 @@ fn held_object_moves_with_the_hand() {
     assert!(!world.in_collision(&ready, 0.0, &mut s).unwrap());
     let (held, over) = world.held().unwrap();
     assert_eq!(held, cube);
+    assert!(matches!(
+        world.set_object_pose(cube, tcp),
+        Err(CollisionError::Attachment(_))
+    ));
     assert!((0.0..=0.005).contains(&over), "{over}");
 
     // A post under the TCP: 0.05 − 0.02 − 0.015 = 0.015 m below the cube; the cover reaches
