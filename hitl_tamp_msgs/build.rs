@@ -139,22 +139,19 @@ fn main() {
 fn run() -> Result<(), Box<dyn Error>> {
     let manifest = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR")?);
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
-    for dir in ["msg", "srv", "action", "std_interfaces"] {
+    for dir in [
+        "msg",
+        "srv",
+        "action",
+        "std_interfaces",
+        "tests/grammar_fixture",
+    ] {
         println!("cargo:rerun-if-changed={dir}");
     }
 
-    let mut generator = Generator::new(EmitOptions {
-        runtime_path: "crate::runtime".into(),
-        ros2_client_feature: Some("ros2-client".into()),
-        uuid_type: "::ros2_interfaces_jazzy_serde::unique_identifier_msgs::msg::UUID".into(),
-        time_type: "::ros2_interfaces_jazzy_serde::builtin_interfaces::msg::Time".into(),
-    });
+    let mut generator = Generator::new(generator_options());
     for (package, types) in EXTERNAL {
-        generator.add_external(ExternalPackage::new(
-            package,
-            &format!("::ros2_interfaces_jazzy_serde::{package}::msg"),
-            types,
-        ));
+        generator.add_external(external(package, types));
     }
     generator.add_package_dir("hitl_tamp_msgs", "crate", &manifest)?;
     let std_packages = std_packages(&manifest.join("std_interfaces"))?;
@@ -179,7 +176,40 @@ fn run() -> Result<(), Box<dyn Error>> {
         ));
     }
     std::fs::write(out.join("std_ext.rs"), std_ext)?;
+
+    // Every grammar construct, for the crate's unit tests only (see src/tests.rs); a separate
+    // generator so that these types can never be resolved from the real interfaces.
+    let mut fixture = Generator::new(generator_options());
+    for (package, types) in EXTERNAL {
+        fixture.add_external(external(package, types));
+    }
+    fixture.add_package_dir(
+        "hitl_grammar_test_msgs",
+        "crate::grammar_fixture",
+        &manifest.join("tests/grammar_fixture/hitl_grammar_test_msgs"),
+    )?;
+    std::fs::write(
+        out.join("grammar_fixture.rs"),
+        fixture.emit_package("hitl_grammar_test_msgs")?,
+    )?;
     Ok(())
+}
+
+fn generator_options() -> EmitOptions {
+    EmitOptions {
+        runtime_path: "crate::runtime".into(),
+        ros2_client_feature: Some("ros2-client".into()),
+        uuid_type: "::ros2_interfaces_jazzy_serde::unique_identifier_msgs::msg::UUID".into(),
+        time_type: "::ros2_interfaces_jazzy_serde::builtin_interfaces::msg::Time".into(),
+    }
+}
+
+fn external(package: &str, types: &[&str]) -> ExternalPackage {
+    ExternalPackage::new(
+        package,
+        &format!("::ros2_interfaces_jazzy_serde::{package}::msg"),
+        types,
+    )
 }
 
 /// The package folders under `std_interfaces/`, sorted.

@@ -38,3 +38,14 @@ include!(concat!(env!("OUT_DIR"), "/hitl_tamp_msgs.rs"));
 pub mod std_ext {
     include!(concat!(env!("OUT_DIR"), "/std_ext.rs"));
 }
+
+/// Types generated from `tests/grammar_fixture/` (every grammar construct), for unit tests.
+#[cfg(test)]
+// A fixture: the tests exercise the grammar constructs, not every generated type.
+#[allow(dead_code)]
+mod grammar_fixture {
+    include!(concat!(env!("OUT_DIR"), "/grammar_fixture.rs"));
+}
+
+#[cfg(test)]
+mod tests;

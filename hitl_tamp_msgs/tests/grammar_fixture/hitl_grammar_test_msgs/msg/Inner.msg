@@ -1,0 +1,2 @@
+string<=4 label "in"
+int32 value
