@@ -12,6 +12,8 @@
 //! - [`collision`]: the robot as spheres in a world of fixtures, movable objects and a held
 //!   object; boolean and distance queries (see that module for why it does not use parry3d).
 //! - [`panda`]: the Franka Emika Panda description shipped with the crate.
+//! - [`task`]: task definitions as data (one TOML file per task in `tasks/`), validated on
+//!   load: objects, initial regions, goal literals and their success checks.
 
 pub mod chain;
 pub mod collision;
@@ -21,6 +23,7 @@ pub mod model;
 pub mod panda;
 pub mod se3;
 pub mod srdf;
+pub mod task;
 
 pub use chain::KinematicChain;
 pub use collision::{CollisionWorld, RobotCollisionModel};
