@@ -93,10 +93,8 @@ impl NodeSpec {
     pub fn help_text(&self) -> String {
         let mut out = String::new();
         if !self.usage.is_empty() {
-            out.push_str(&format!(
-                "Usage: {} [--ros-args ROS_ARGS [--]]\n\n",
-                self.usage
-            ));
+            out.push_str(&format!("Usage: {}\n", self.usage));
+            out.push_str("       (ROS arguments follow --ros-args, up to -- or the end)\n\n");
         }
         out.push_str(&format!("{}\n\n", self.description));
         out.push_str(&format!(

@@ -10,8 +10,9 @@
 //! - [`domain`]: the domain id from `ROS_DOMAIN_ID`;
 //! - [`isolation`]: the guard that keeps test and demo participants off real networks.
 //!
-//! DDS parts (feature `ros2-client`, on by default): [`qos`] presets and [`node`]
-//! (context and node creation from a [`config::NodeConfig`], logging set-up).
+//! DDS parts (feature `ros2-client`, on by default): `qos` presets, `node` (context and node
+//! creation from a [`config::NodeConfig`], logging set-up) and `testing` (the same behind the
+//! isolation guard, for tests and demos).
 //!
 //! See the crate's README for the conventions every node follows.
 
@@ -21,3 +22,10 @@ pub mod domain;
 pub mod isolation;
 pub mod names;
 pub mod params;
+
+#[cfg(feature = "ros2-client")]
+pub mod node;
+#[cfg(feature = "ros2-client")]
+pub mod qos;
+#[cfg(feature = "ros2-client")]
+pub mod testing;

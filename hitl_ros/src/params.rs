@@ -378,6 +378,9 @@ impl fmt::Display for ParamRange {
             Self::Integer { from, to, step } if *step > 1 => {
                 write!(f, "[{from}, {to}] in steps of {step}")
             }
+            Self::Integer {
+                from, to: i64::MAX, ..
+            } => write!(f, ">= {from}"),
             Self::Integer { from, to, .. } => write!(f, "[{from}, {to}]"),
             Self::Double { from, to } => {
                 f.write_str("[")?;
@@ -763,7 +766,8 @@ pub enum ParamError {
     },
     /// A value outside the declared range.
     #[error(
-        "parameter `{name}` = {value} (from {origin}) is out of range: valid is {range} {units}"
+        "parameter `{name}` = {value} (from {origin}) is out of range: valid is {range}{}",
+        units_suffix(units)
     )]
     OutOfRange {
         /// The parameter.
@@ -839,6 +843,14 @@ pub enum ParamError {
         /// The type asked for.
         requested: ParamType,
     },
+}
+
+fn units_suffix(units: &str) -> String {
+    if units.is_empty() {
+        String::new()
+    } else {
+        format!(" {units}")
+    }
 }
 
 /// One section of a params file: the node-name pattern and its parameters.

@@ -1,0 +1,430 @@
+//! Context and node creation in one function, over ros2-client.
+//!
+//! [`create_node`] applies everything a [`NodeConfig`] holds: the isolation guard, the domain
+//! id (`ROS_DOMAIN_ID`, which ros2-client itself ignores), node name and namespace, the checked
+//! parameters (declared on the ROS node, with a validator that applies the same checks to
+//! `ros2 param set`), `--disable-rosout-logs`; and it runs the node's spinner on a background
+//! thread (needed for discovery events such as `wait_for_subscription`).
+//!
+//! Every `create_*` method takes names as the node writes them (`joint_states`, `~/status`,
+//! `/plan_tamp`) and resolves them with the namespace and the remap rules, so a node never
+//! builds DDS names itself.
+
+use std::{
+    sync::{Arc, Mutex, PoisonError},
+    thread::JoinHandle,
+};
+
+use ros2_client::{
+    action::{ActionClient, ActionClientQosPolicies, ActionServer, ActionServerQosPolicies},
+    ros2::CreateError,
+    ActionTypeName, Client, Context, ContextOptions, Message, MessageTypeName, Name, Node,
+    NodeCreateError, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile, Server,
+    ServiceMapping, ServiceTypeName, Subscription,
+};
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::{
+    config::{LogConfig, NodeConfig},
+    isolation::{self, Isolation, IsolationError},
+    names::NameError,
+    params::{self, Params},
+};
+
+/// Why a node could not be created.
+#[derive(Debug, Error)]
+pub enum NodeError {
+    /// The isolation guard refused (see [`crate::isolation`]).
+    #[error(transparent)]
+    Isolation(#[from] IsolationError),
+    /// A name that does not resolve to a valid ROS 2 name.
+    #[error(transparent)]
+    Name(#[from] NameError),
+    /// A resolved name that ros2-client does not accept.
+    #[error("name `{name}` is not accepted by ros2-client: {reason}")]
+    BadName {
+        /// The fully qualified name.
+        name: String,
+        /// ros2-client's reason.
+        reason: String,
+    },
+    /// The DDS participant, a topic, reader or writer could not be created.
+    #[error("creating {what}: {source}")]
+    Dds {
+        /// What was being created.
+        what: String,
+        /// The error from ros2-client/rustdds.
+        source: CreateError,
+    },
+    /// The ROS node could not be created.
+    #[error("creating node {node}: {reason}")]
+    Node {
+        /// The node's fully qualified name.
+        node: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+fn dds(what: impl Into<String>) -> impl FnOnce(CreateError) -> NodeError {
+    let what = what.into();
+    move |source| NodeError::Dds { what, source }
+}
+
+/// A ros2-client parameter value for one of ours.
+pub fn to_ros_value(value: &params::ParamValue) -> ParameterValue {
+    use params::ParamValue as P;
+    match value {
+        P::Bool(b) => ParameterValue::Boolean(*b),
+        P::Integer(i) => ParameterValue::Integer(*i),
+        P::Double(d) => ParameterValue::Double(*d),
+        P::String(s) => ParameterValue::String(s.clone()),
+        P::ByteArray(v) => ParameterValue::ByteArray(v.clone()),
+        P::BoolArray(v) => ParameterValue::BooleanArray(v.clone()),
+        P::IntegerArray(v) => ParameterValue::IntegerArray(v.clone()),
+        P::DoubleArray(v) => ParameterValue::DoubleArray(v.clone()),
+        P::StringArray(v) => ParameterValue::StringArray(v.clone()),
+    }
+}
+
+/// One of our parameter values for a ros2-client value (`None` for `NotSet`).
+pub fn from_ros_value(value: &ParameterValue) -> Option<params::ParamValue> {
+    use params::ParamValue as P;
+    Some(match value {
+        ParameterValue::NotSet => return None,
+        ParameterValue::Boolean(b) => P::Bool(*b),
+        ParameterValue::Integer(i) => P::Integer(*i),
+        ParameterValue::Double(d) => P::Double(*d),
+        ParameterValue::String(s) => P::String(s.clone()),
+        ParameterValue::ByteArray(v) => P::ByteArray(v.clone()),
+        ParameterValue::BooleanArray(v) => P::BoolArray(v.clone()),
+        ParameterValue::IntegerArray(v) => P::IntegerArray(v.clone()),
+        ParameterValue::DoubleArray(v) => P::DoubleArray(v.clone()),
+        ParameterValue::StringArray(v) => P::StringArray(v.clone()),
+    })
+}
+
+/// A running ROS node: its DDS context, the ros2-client node, its spinner thread, and the
+/// configuration it was made from. Dropping it stops the spinner and leaves the graph cleanly.
+pub struct RosNode {
+    // Always `Some` until dropped: `Drop` takes it out to drop it before joining the spinner.
+    node: Option<Node>,
+    context: Context,
+    spinner: Option<JoinHandle<()>>,
+    config: NodeConfig,
+    params: Arc<Mutex<Params>>,
+}
+
+impl std::fmt::Debug for RosNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RosNode")
+            .field("name", &self.config.fully_qualified_name())
+            .field("domain_id", &self.context.domain_id())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Opens a DDS context on the configured domain and creates the node, after the isolation
+/// guard allows it (see [`crate::isolation`]: production nodes pass [`Isolation::FromEnv`],
+/// test fixtures and demos [`Isolation::Required`]).
+pub fn create_node(config: &NodeConfig, isolation: Isolation) -> Result<RosNode, NodeError> {
+    isolation::enforce(isolation)?;
+    let context =
+        Context::with_options(ContextOptions::new().domain_id(config.domain_id())).map_err(dds(
+            format!("the DDS participant on domain {}", config.domain_id()),
+        ))?;
+
+    let shared = Arc::new(Mutex::new(config.params().clone()));
+    let mut options = NodeOptions::new()
+        .enable_rosout(config.log().rosout)
+        .start_parameter_services(true);
+    for (name, value) in config.params().iter() {
+        options = options.declare_parameter(name, to_ros_value(value));
+    }
+    let check = Arc::clone(&shared);
+    options = options.parameter_validator(Box::new(move |name, value| {
+        let Some(value) = from_ros_value(value) else {
+            return Err(format!("parameter `{name}` cannot be unset"));
+        };
+        let params = check.lock().unwrap_or_else(PoisonError::into_inner);
+        // ros2-client validates the declared values once at creation; those passed already.
+        if params.get(name) == Some(&value) {
+            return Ok(());
+        }
+        params
+            .check_set(name, value)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }));
+    let store = Arc::clone(&shared);
+    options = options.parameter_set_action(Box::new(move |name, value| {
+        let mut params = store.lock().unwrap_or_else(PoisonError::into_inner);
+        match from_ros_value(value) {
+            Some(v) if params.get(name) != Some(&v) => {
+                params.set(name, v).map_err(|e| e.to_string())
+            }
+            _ => Ok(()),
+        }
+    }));
+
+    let fqn = config.fully_qualified_name();
+    let node_name =
+        NodeName::new(config.namespace(), config.node_name()).map_err(|e| NodeError::Node {
+            node: fqn.clone(),
+            reason: e.to_string(),
+        })?;
+    let mut node = context
+        .new_node(node_name, options)
+        .map_err(|e| NodeError::Node {
+            node: fqn.clone(),
+            reason: match e {
+                NodeCreateError::DDS(c) => c.to_string(),
+                NodeCreateError::BadParameter(s) => s,
+            },
+        })?;
+    let spinner = node
+        .spinner()
+        .map_err(dds(format!("the spinner of {fqn}")))?;
+    let thread_name = format!("spin {}", config.node_name());
+    let handle = std::thread::Builder::new()
+        .name(thread_name)
+        .spawn(move || {
+            if let Err(e) = smol::block_on(spinner.spin()) {
+                log::error!("node spinner stopped: {e}");
+            }
+        })
+        .map_err(|e| dds(format!("the spinner thread of {fqn}"))(CreateError::Io(e)))?;
+    log::debug!("node {fqn} up on domain {}", config.domain_id());
+    Ok(RosNode {
+        node: Some(node),
+        context,
+        spinner: Some(handle),
+        config: config.clone(),
+        params: shared,
+    })
+}
+
+impl RosNode {
+    /// The configuration the node was created from (its parameters as at start-up).
+    pub fn config(&self) -> &NodeConfig {
+        &self.config
+    }
+
+    /// The current parameters (including changes made with `ros2 param set`).
+    pub fn params(&self) -> Params {
+        self.params
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    /// The ros2-client node, for what this wrapper does not cover.
+    pub fn node(&self) -> &Node {
+        self.node
+            .as_ref()
+            .expect("RosNode::node is only taken in Drop")
+    }
+
+    /// The ros2-client node, mutably.
+    pub fn node_mut(&mut self) -> &mut Node {
+        self.node
+            .as_mut()
+            .expect("RosNode::node is only taken in Drop")
+    }
+
+    /// The DDS context.
+    pub fn context(&self) -> &Context {
+        &self.context
+    }
+
+    /// The domain id in use.
+    pub fn domain_id(&self) -> u16 {
+        self.context.domain_id()
+    }
+
+    /// Resolves `name` (namespace, `~`, remaps) into the fully qualified name used on the graph.
+    pub fn resolve(&self, name: &str) -> Result<String, NodeError> {
+        Ok(self.config.resolve_name(name)?)
+    }
+
+    fn ros_name(&self, name: &str) -> Result<Name, NodeError> {
+        let full = self.resolve(name)?;
+        Name::parse(&full).map_err(|e| NodeError::BadName {
+            name: full,
+            reason: e.to_string(),
+        })
+    }
+
+    /// A publisher on topic `name` (resolved) of type `type_name`.
+    pub fn create_publisher<M: Serialize>(
+        &mut self,
+        name: &str,
+        type_name: MessageTypeName,
+        qos: &QosProfile,
+    ) -> Result<Publisher<M>, NodeError> {
+        let ros_name = self.ros_name(name)?;
+        let topic = self
+            .node()
+            .create_topic(&ros_name, type_name, qos)
+            .map_err(dds(format!("topic {ros_name}")))?;
+        self.node_mut()
+            .create_publisher(&topic, Some(qos.clone()))
+            .map_err(dds(format!("a publisher on {ros_name}")))
+    }
+
+    /// A subscription to topic `name` (resolved) of type `type_name`.
+    pub fn create_subscription<M: 'static>(
+        &mut self,
+        name: &str,
+        type_name: MessageTypeName,
+        qos: &QosProfile,
+    ) -> Result<Subscription<M>, NodeError> {
+        let ros_name = self.ros_name(name)?;
+        let topic = self
+            .node()
+            .create_topic(&ros_name, type_name, qos)
+            .map_err(dds(format!("topic {ros_name}")))?;
+        self.node_mut()
+            .create_subscription(&topic, Some(qos.clone()))
+            .map_err(dds(format!("a subscription to {ros_name}")))
+    }
+
+    /// A client of service `name` (resolved), with the standard ROS 2 service mapping.
+    pub fn create_client<Req, Resp>(
+        &mut self,
+        name: &str,
+        type_name: &ServiceTypeName,
+        qos: &QosProfile,
+    ) -> Result<Client<Req, Resp>, NodeError>
+    where
+        Req: Message + Clone + 'static,
+        Resp: Message + 'static,
+    {
+        let ros_name = self.ros_name(name)?;
+        self.node_mut()
+            .create_client(
+                ServiceMapping::Enhanced,
+                &ros_name,
+                type_name,
+                qos.clone(),
+                qos.clone(),
+            )
+            .map_err(dds(format!("a client of {ros_name}")))
+    }
+
+    /// A server of service `name` (resolved), with the standard ROS 2 service mapping.
+    pub fn create_server<Req, Resp>(
+        &mut self,
+        name: &str,
+        type_name: &ServiceTypeName,
+        qos: &QosProfile,
+    ) -> Result<Server<Req, Resp>, NodeError>
+    where
+        Req: Message + Clone + 'static,
+        Resp: Message + 'static,
+    {
+        let ros_name = self.ros_name(name)?;
+        self.node_mut()
+            .create_server(
+                ServiceMapping::Enhanced,
+                &ros_name,
+                type_name,
+                qos.clone(),
+                qos.clone(),
+            )
+            .map_err(dds(format!("a server of {ros_name}")))
+    }
+
+    /// A client of action `name` (resolved); see [`crate::qos::action_client`].
+    pub fn create_action_client<G, R, F>(
+        &mut self,
+        name: &str,
+        type_name: &ActionTypeName,
+        qos: ActionClientQosPolicies,
+    ) -> Result<ActionClient<G, R, F>, NodeError>
+    where
+        G: Message + Clone + 'static,
+        R: Message + Clone + 'static,
+        F: Message + 'static,
+    {
+        let ros_name = self.ros_name(name)?;
+        self.node_mut()
+            .create_action_client(ServiceMapping::Enhanced, &ros_name, type_name, qos)
+            .map_err(dds(format!("an action client of {ros_name}")))
+    }
+
+    /// A server of action `name` (resolved); see [`crate::qos::action_server`].
+    pub fn create_action_server<G, R, F>(
+        &mut self,
+        name: &str,
+        type_name: &ActionTypeName,
+        qos: ActionServerQosPolicies,
+    ) -> Result<ActionServer<G, R, F>, NodeError>
+    where
+        G: Message + Clone + 'static,
+        R: Message + Clone + 'static,
+        F: Message + 'static,
+    {
+        let ros_name = self.ros_name(name)?;
+        self.node_mut()
+            .create_action_server(ServiceMapping::Enhanced, &ros_name, type_name, qos)
+            .map_err(dds(format!("an action server of {ros_name}")))
+    }
+}
+
+impl Drop for RosNode {
+    fn drop(&mut self) {
+        // Dropping the node tells its spinner to stop; then wait for the spinner thread, so
+        // that the participant is closed (and peers told) before the context goes.
+        drop(self.node.take());
+        if let Some(handle) = self.spinner.take() {
+            if handle.join().is_err() {
+                log::error!(
+                    "the spinner thread of {} panicked",
+                    self.config.fully_qualified_name()
+                );
+            }
+        }
+    }
+}
+
+/// The crates whose logs `--disable-external-lib-logs` silences (and that log at warn and above
+/// unless a `--log-level` rule names them).
+pub const EXTERNAL_LOG_TARGETS: [&str; 3] = ["rustdds", "ros2_client", "mio"];
+
+/// Installs the process's logger (env_logger on stderr) as the command line asks: the default
+/// level from `--log-level` (else `RUST_LOG`, else info), `--log-level target:=level` rules,
+/// DDS libraries at warn unless named, nothing with `--disable-stdout-logs`. Call once, first
+/// thing in `main`; later calls do nothing.
+pub fn init_logging(log: &LogConfig) {
+    if !log.stdout {
+        return;
+    }
+    let mut builder = env_logger::Builder::new();
+    builder.filter_level(log::LevelFilter::Info);
+    for target in EXTERNAL_LOG_TARGETS {
+        builder.filter_module(target, log::LevelFilter::Warn);
+    }
+    // ros2-client warns on every start when ROS_DISTRO is unset, which is normal here.
+    builder.filter_module("ros2_client::distributions", log::LevelFilter::Error);
+    // rustdds warns about every datagram above a size threshold, which large messages always are.
+    builder.filter_module("rustdds::network::udp_sender", log::LevelFilter::Error);
+    if let Ok(filters) = std::env::var("RUST_LOG") {
+        builder.parse_filters(&filters);
+    }
+    if let Some(level) = log.default_level {
+        builder.filter_level(level.to_level_filter());
+    }
+    if !log.external_libs {
+        for target in EXTERNAL_LOG_TARGETS {
+            builder.filter_module(target, log::LevelFilter::Off);
+        }
+    }
+    for (target, level) in &log.logger_levels {
+        builder.filter_module(target, level.to_level_filter());
+    }
+    builder.target(env_logger::Target::Stderr);
+    // A second call (tests, or a binary that calls it twice) keeps the first logger.
+    let _ = builder.try_init();
+}
