@@ -12,9 +12,10 @@
 //!   `scripts/netns-run` set the variable, so a node started by a test can never leak onto a
 //!   network even if it was started the wrong way.
 //!
-//! The check reads `/proc/self/net/dev`, which lists the interfaces of the calling process's own
-//! network namespace. (`/sys/class/net` is not used: under `unshare -n` without a new mount
-//! namespace it still shows the host's interfaces.)
+//! The check reads `/proc/thread-self/net/dev`, which lists the interfaces of the calling
+//! thread's own network namespace (a namespace is per thread; sockets and threads made by this
+//! thread inherit it). `/sys/class/net` is not used: under `unshare -n` without a new mount
+//! namespace it still shows the host's interfaces.
 
 use std::path::Path;
 
@@ -27,8 +28,8 @@ pub const NETNS_MARKER_ENV: &str = "HITL_NETNS";
 /// network namespace.
 pub const REQUIRE_ISOLATION_ENV: &str = "HITL_REQUIRE_ISOLATION";
 
-/// The per-namespace interface list of the calling process.
-pub const PROC_NET_DEV: &str = "/proc/self/net/dev";
+/// The per-namespace interface list of the calling thread.
+pub const PROC_NET_DEV: &str = "/proc/thread-self/net/dev";
 
 /// When to enforce the loopback-only rule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

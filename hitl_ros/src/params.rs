@@ -751,7 +751,7 @@ pub enum ParamError {
         known: String,
     },
     /// A value of the wrong type.
-    #[error("parameter `{name}` is a {expected}, but {origin} gives the {got} {value}")]
+    #[error("parameter `{name}` has type {expected}, but {origin} gives the {got} value {value}")]
     TypeMismatch {
         /// The parameter.
         name: String,

@@ -28,6 +28,7 @@ use hitl_ros::{
     params::{ParamDecl, ParamValue, Params},
     qos,
 };
+use hitl_tamp_msgs::{msg as hitl, Validate};
 use ros2_client::{Message, MessageTypeName};
 use ros2_interfaces_jazzy_serde::{
     geometry_msgs::msg as geometry_msgs, sensor_msgs::msg as sensor_msgs, std_msgs::msg as std_msgs,
@@ -44,7 +45,7 @@ fn spec() -> NodeSpec {
         "hitl_topic",
         "Echo a topic as JSON lines on stdout, or publish JSON messages on it. JSON fields \
          override the message's defaults ({\"twist\": {\"linear\": {\"x\": 0.1}}} is a whole \
-         TwistStamped); unknown fields are errors. Run `hitl_topic types` for the supported types.",
+         TwistStamped); unknown fields are errors; items of arrays of messages must be complete. Run `hitl_topic types` for the supported types.",
     )
     .usage(USAGE)
     .params(qos::qos_params())
@@ -66,7 +67,7 @@ fn spec() -> NodeSpec {
         ParamDecl::double("linger_s", 1.0)
             .units("s")
             .range_f64(0.0, 3_600.0)
-            .describe("pub: after the last message, stay until every matched subscription has left, at most this long (lets reliable retransmissions finish)."),
+            .describe("pub: after the last message, keep serving for up to this long (reliable retransmissions, transient_local late joiners); leaves early once subscriptions matched and all of them left."),
         ParamDecl::bool("stamp_now", false)
             .describe("pub: set header.stamp to the current ROS time on every message (types with a header)."),
     ])
@@ -96,13 +97,61 @@ impl TypeEntry {
     }
 }
 
+/// The bounds a message type declares (`string<=64`, `T[<=8]`), checked before publishing.
+trait Bounded {
+    fn check_bounds(&self) -> Result<()>;
+}
+
+macro_rules! unbounded {
+    ($($ty:ty),* $(,)?) => {
+        $(impl Bounded for $ty {
+            fn check_bounds(&self) -> Result<()> {
+                Ok(())
+            }
+        })*
+    };
+}
+
+macro_rules! bounded {
+    ($($ty:ty),* $(,)?) => {
+        $(impl Bounded for $ty {
+            fn check_bounds(&self) -> Result<()> {
+                Validate::validate(self).map_err(|e| anyhow::anyhow!("the message breaks a bound of its type: {e}"))
+            }
+        })*
+    };
+}
+
+unbounded![
+    geometry_msgs::Twist,
+    geometry_msgs::TwistStamped,
+    geometry_msgs::Pose,
+    geometry_msgs::PoseStamped,
+    sensor_msgs::JointState,
+    std_msgs::Float64MultiArray,
+    std_msgs::String,
+    std_msgs::Bool,
+    std_msgs::Empty,
+];
+
+bounded![
+    hitl::ObjectState,
+    hitl::ObjectStateArray,
+    hitl::Literal,
+    hitl::TaskState,
+    hitl::PlanAction,
+    hitl::Segment,
+    hitl::RobotStatus,
+    hitl::FleetStatus,
+];
+
 macro_rules! types {
     ($($package:literal / $name:literal => $ty:ty),* $(,)?) => {
         &[$(TypeEntry { package: $package, name: $name, echo: echo::<$ty>, publish: publish::<$ty> }),*]
     };
 }
 
-/// The supported types. Adding one is one line.
+/// The supported types. Adding one is one line here (and one in `bounded!`/`unbounded!`).
 const TYPES: &[TypeEntry] = types![
     "geometry_msgs" / "Twist" => geometry_msgs::Twist,
     "geometry_msgs" / "TwistStamped" => geometry_msgs::TwistStamped,
@@ -113,6 +162,14 @@ const TYPES: &[TypeEntry] = types![
     "std_msgs" / "String" => std_msgs::String,
     "std_msgs" / "Bool" => std_msgs::Bool,
     "std_msgs" / "Empty" => std_msgs::Empty,
+    "hitl_tamp_msgs" / "ObjectState" => hitl::ObjectState,
+    "hitl_tamp_msgs" / "ObjectStateArray" => hitl::ObjectStateArray,
+    "hitl_tamp_msgs" / "Literal" => hitl::Literal,
+    "hitl_tamp_msgs" / "TaskState" => hitl::TaskState,
+    "hitl_tamp_msgs" / "PlanAction" => hitl::PlanAction,
+    "hitl_tamp_msgs" / "Segment" => hitl::Segment,
+    "hitl_tamp_msgs" / "RobotStatus" => hitl::RobotStatus,
+    "hitl_tamp_msgs" / "FleetStatus" => hitl::FleetStatus,
 ];
 
 /// Finds a type by `pkg/msg/Name` or `pkg/Name`.
@@ -216,10 +273,11 @@ fn publish<M>(
     stop: &Receiver<()>,
 ) -> Result<Done>
 where
-    M: Message + Serialize + DeserializeOwned + Default,
+    M: Message + Serialize + DeserializeOwned + Default + Bounded,
 {
     let full_type = format!("{}/msg/{}", type_name.package_name(), type_name.type_name());
     let mut value = json::message_value::<M>(text, &full_type)?;
+    json::decode::<M>(&value, &full_type)?.check_bounds()?;
     let params = config.params();
     let profile = qos::profile_from_params(params)?;
     let count = count_param(params)?;
@@ -297,9 +355,17 @@ where
         }
         log::info!("pub: published {sent} message(s) on {resolved}");
 
+        // Linger: keep serving (retransmissions, transient-local late joiners) for up to
+        // linger_s; leave early once subscriptions have matched and all of them have left.
         if linger_s > 0.0 {
             let mut timer = futures::FutureExt::fuse(deadline(linger_s));
-            while matched() > 0 {
+            let mut seen_match = matched() > 0;
+            loop {
+                let now = matched();
+                seen_match |= now > 0;
+                if seen_match && now == 0 {
+                    break;
+                }
                 futures::select! {
                     _ = events.recv().fuse() => {}
                     _ = wake.next() => {}
