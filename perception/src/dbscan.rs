@@ -1,0 +1,285 @@
+//! DBSCAN Euclidean clustering on a voxel hash grid (cells of edge `eps_m`), so each
+//! neighbourhood query visits the 27 cells around a point: O(n) expected after an O(n log n)
+//! sort, never O(n²).
+
+use crate::color::chromaticity;
+use crate::util::cell_key;
+use crate::{Cloud, PerceptionError};
+
+/// DBSCAN parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DbscanParams {
+    /// Neighbourhood radius, metres.
+    pub eps_m: f64,
+    /// A point is a core point with at least this many neighbours within `eps_m` (itself
+    /// included).
+    pub min_points: usize,
+    /// Clusters with fewer points are dropped (their points become noise).
+    pub min_cluster_size: usize,
+    /// If set, two points are neighbours only if their rg chromaticities differ by at most this
+    /// much as well (splits touching objects of different colours). Dark points match anything.
+    pub max_chromaticity_distance: Option<f32>,
+}
+
+impl Default for DbscanParams {
+    fn default() -> Self {
+        Self {
+            eps_m: 0.008,
+            min_points: 4,
+            min_cluster_size: 20,
+            max_chromaticity_distance: Some(0.12),
+        }
+    }
+}
+
+/// The result: clusters as lists of point indices, largest first.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Clustering {
+    /// Point indices of each cluster, largest cluster first; indices ascending inside a cluster.
+    pub clusters: Vec<Vec<usize>>,
+    /// Cluster of each point (`None` for noise and for non-finite points).
+    pub labels: Vec<Option<usize>>,
+}
+
+/// Clusters the finite points of `cloud`.
+///
+/// # Errors
+/// [`PerceptionError::InvalidParameter`] for a non-positive `eps_m` or `min_points == 0`.
+pub fn dbscan(cloud: &Cloud, params: &DbscanParams) -> Result<Clustering, PerceptionError> {
+    if !(params.eps_m.is_finite() && params.eps_m > 0.0) {
+        return Err(PerceptionError::InvalidParameter {
+            name: "eps_m",
+            reason: "must be > 0".into(),
+        });
+    }
+    if params.min_points == 0 {
+        return Err(PerceptionError::InvalidParameter {
+            name: "min_points",
+            reason: "must be ≥ 1".into(),
+        });
+    }
+    let n = cloud.len();
+    let inv = 1.0 / params.eps_m as f32;
+    let eps2 = (params.eps_m * params.eps_m) as f32;
+    let cell = |p: [f32; 3]| {
+        [
+            (p[0] * inv).floor() as i32,
+            (p[1] * inv).floor() as i32,
+            (p[2] * inv).floor() as i32,
+        ]
+    };
+
+    // Sort the finite points by cell key; a cell is then a contiguous run.
+    let mut order: Vec<(u64, u32)> = (0..n)
+        .filter(|&i| cloud.is_finite(i))
+        .map(|i| {
+            let c = cell(cloud.point(i));
+            (cell_key(c[0], c[1], c[2]), i as u32)
+        })
+        .collect();
+    order.sort_unstable();
+    let mut cells: crate::util::IntMap<u64, (u32, u32)> = crate::util::IntMap::default();
+    let mut start = 0;
+    while start < order.len() {
+        let key = order[start].0;
+        let mut end = start + 1;
+        while end < order.len() && order[end].0 == key {
+            end += 1;
+        }
+        cells.insert(key, (start as u32, end as u32));
+        start = end;
+    }
+    let chroma: Vec<Option<[f32; 2]>> =
+        if params.max_chromaticity_distance.is_some() && cloud.has_color {
+            (0..n).map(|i| chromaticity(cloud.color(i))).collect()
+        } else {
+            vec![None; n]
+        };
+    let max_c2 = params
+        .max_chromaticity_distance
+        .map(|d| d * d)
+        .unwrap_or(f32::INFINITY);
+    let compatible = |a: usize, b: usize| match (chroma[a], chroma[b]) {
+        (Some(x), Some(y)) => {
+            let (d0, d1) = (x[0] - y[0], x[1] - y[1]);
+            d0 * d0 + d1 * d1 <= max_c2
+        }
+        _ => true,
+    };
+    let neighbours = |i: usize, out: &mut Vec<u32>| {
+        out.clear();
+        let p = cloud.point(i);
+        let c = cell(p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(&(s, e)) = cells.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
+                        for &(_, j) in &order[s as usize..e as usize] {
+                            let q = cloud.point(j as usize);
+                            let (ex, ey, ez) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+                            if ex * ex + ey * ey + ez * ez <= eps2 && compatible(i, j as usize) {
+                                out.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    };
+
+    const UNVISITED: u32 = u32::MAX;
+    const NOISE: u32 = u32::MAX - 1;
+    let mut label = vec![UNVISITED; n];
+    let mut n_clusters = 0u32;
+    let mut nb = Vec::new();
+    let mut nb2 = Vec::new();
+    let mut queue = Vec::new();
+    for &(_, i) in &order {
+        let i = i as usize;
+        if label[i] != UNVISITED {
+            continue;
+        }
+        neighbours(i, &mut nb);
+        if nb.len() < params.min_points {
+            label[i] = NOISE;
+            continue;
+        }
+        let id = n_clusters;
+        n_clusters += 1;
+        label[i] = id;
+        queue.clear();
+        queue.extend(nb.iter().copied());
+        while let Some(j) = queue.pop() {
+            let j = j as usize;
+            if label[j] == NOISE {
+                label[j] = id; // border point
+            }
+            if label[j] != UNVISITED {
+                continue;
+            }
+            label[j] = id;
+            neighbours(j, &mut nb2);
+            if nb2.len() >= params.min_points {
+                queue.extend(
+                    nb2.iter()
+                        .copied()
+                        .filter(|&k| label[k as usize] == UNVISITED || label[k as usize] == NOISE),
+                );
+            }
+        }
+    }
+    let mut clusters: Vec<Vec<usize>> = vec![Vec::new(); n_clusters as usize];
+    for (i, &l) in label.iter().enumerate() {
+        if l < NOISE {
+            clusters[l as usize].push(i);
+        }
+    }
+    clusters.retain(|c| c.len() >= params.min_cluster_size.max(1));
+    clusters.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
+    let mut labels = vec![None; n];
+    for (k, c) in clusters.iter().enumerate() {
+        for &i in c {
+            labels[i] = Some(k);
+        }
+    }
+    Ok(Clustering { clusters, labels })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::Rng;
+
+    fn blob(c: &mut Cloud, rng: &mut Rng, center: [f64; 3], radius: f64, n: usize, rgb: [u8; 3]) {
+        for _ in 0..n {
+            let p = [
+                center[0] + rng.range(-radius, radius),
+                center[1] + rng.range(-radius, radius),
+                center[2] + rng.range(-radius, radius),
+            ];
+            c.push(p.map(|v| v as f32), rgb);
+        }
+    }
+
+    #[test]
+    fn finds_blobs_and_noise_with_exact_membership() {
+        let mut rng = Rng::new(1);
+        let mut c = Cloud::with_capacity(4000);
+        blob(&mut c, &mut rng, [0.0, 0.0, 0.0], 0.02, 1500, [255, 0, 0]);
+        blob(&mut c, &mut rng, [0.1, 0.0, 0.0], 0.02, 1000, [0, 255, 0]);
+        blob(&mut c, &mut rng, [0.0, 0.1, 0.05], 0.015, 600, [0, 0, 255]);
+        // Sparse noise far from everything.
+        for k in 0..20 {
+            c.push([0.5 + 0.05 * k as f32, 0.5, 0.5], [0; 3]);
+        }
+        let r = dbscan(
+            &c,
+            &DbscanParams {
+                eps_m: 0.006,
+                min_points: 4,
+                min_cluster_size: 10,
+                max_chromaticity_distance: None,
+            },
+        )
+        .unwrap();
+        assert_eq!(r.clusters.len(), 3);
+        assert_eq!(r.clusters[0], (0..1500).collect::<Vec<_>>());
+        assert_eq!(r.clusters[1], (1500..2500).collect::<Vec<_>>());
+        assert_eq!(r.clusters[2], (2500..3100).collect::<Vec<_>>());
+        assert!(r.labels[3100..].iter().all(Option::is_none));
+    }
+
+    #[test]
+    fn colour_splits_touching_objects() {
+        let mut rng = Rng::new(2);
+        let mut c = Cloud::with_capacity(2000);
+        blob(&mut c, &mut rng, [0.0, 0.0, 0.0], 0.02, 1000, [200, 30, 30]);
+        blob(
+            &mut c,
+            &mut rng,
+            [0.039, 0.0, 0.0],
+            0.02,
+            1000,
+            [30, 30, 200],
+        );
+        let mut p = DbscanParams {
+            eps_m: 0.006,
+            min_points: 4,
+            min_cluster_size: 10,
+            max_chromaticity_distance: None,
+        };
+        assert_eq!(dbscan(&c, &p).unwrap().clusters.len(), 1);
+        p.max_chromaticity_distance = Some(0.1);
+        let r = dbscan(&c, &p).unwrap();
+        assert_eq!(r.clusters.len(), 2);
+        assert!(r
+            .clusters
+            .iter()
+            .all(|cl| cl.iter().all(|&i| (i < 1000) == (cl[0] < 1000))));
+    }
+
+    #[test]
+    fn rejects_bad_parameters() {
+        let c = Cloud::with_capacity(0);
+        assert!(dbscan(
+            &c,
+            &DbscanParams {
+                eps_m: 0.0,
+                ..DbscanParams::default()
+            }
+        )
+        .is_err());
+        assert!(dbscan(
+            &c,
+            &DbscanParams {
+                min_points: 0,
+                ..DbscanParams::default()
+            }
+        )
+        .is_err());
+        assert!(dbscan(&c, &DbscanParams::default())
+            .unwrap()
+            .clusters
+            .is_empty());
+    }
+}

@@ -1,0 +1,382 @@
+//! ICP: point-to-point (closed form, Kabsch/SVD) and point-to-plane (Gauss–Newton on the
+//! linearised point-to-plane distance), with a k-d tree on the target.
+//!
+//! Conventions: the result maps *source* points into the *target* frame. The pipeline uses the
+//! scene cluster (world frame) as source and the object model (model frame) as target, so the
+//! k-d tree is built once per model, not per frame.
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+use crate::kdtree::KdTree;
+use crate::PerceptionError;
+
+/// Which error ICP minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IcpMethod {
+    /// Sum of squared point-to-point distances (closed-form step).
+    PointToPoint,
+    /// Sum of squared distances to the target points' tangent planes (needs target normals).
+    PointToPlane,
+}
+
+/// ICP parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpParams {
+    /// The error minimised.
+    pub method: IcpMethod,
+    /// Most iterations.
+    pub max_iterations: usize,
+    /// Correspondences farther apart than this are rejected in the first iteration, metres.
+    pub max_correspondence_distance_m: f64,
+    /// The rejection distance shrinks to `adaptive_factor ×` the last RMSE, but not below this,
+    /// metres.
+    pub min_correspondence_distance_m: f64,
+    /// Factor of the adaptive rejection distance (0 disables shrinking).
+    pub adaptive_factor: f64,
+    /// Stop when a step moves less than this, metres …
+    pub convergence_translation_m: f64,
+    /// … and rotates less than this, radians.
+    pub convergence_rotation_rad: f64,
+    /// Source points within this distance of the target count as inliers for `fitness` and
+    /// `inlier_rmse_m`, metres.
+    pub inlier_distance_m: f64,
+    /// Use at most this many source points per iteration (a regular stride); 0 = all.
+    pub max_source_points: usize,
+}
+
+impl Default for IcpParams {
+    fn default() -> Self {
+        Self {
+            method: IcpMethod::PointToPlane,
+            max_iterations: 30,
+            max_correspondence_distance_m: 0.02,
+            min_correspondence_distance_m: 0.003,
+            adaptive_factor: 3.0,
+            convergence_translation_m: 1e-5,
+            convergence_rotation_rad: 1e-5,
+            inlier_distance_m: 0.004,
+            max_source_points: 0,
+        }
+    }
+}
+
+/// A target: points with a k-d tree and (for point-to-plane) unit normals.
+#[derive(Debug, Clone)]
+pub struct IcpTarget {
+    /// Target points.
+    pub points: Vec<[f32; 3]>,
+    /// Unit normals, one per point (empty if unknown).
+    pub normals: Vec<[f32; 3]>,
+    /// The k-d tree over `points`.
+    pub tree: KdTree,
+}
+
+impl IcpTarget {
+    /// Builds the k-d tree. `normals` may be empty (point-to-point only).
+    pub fn new(points: Vec<[f32; 3]>, normals: Vec<[f32; 3]>) -> Self {
+        let tree = KdTree::build(&points);
+        Self {
+            points,
+            normals,
+            tree,
+        }
+    }
+}
+
+/// The outcome of one ICP run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpResult {
+    /// Target-from-source transform.
+    pub transform: Isometry3<f64>,
+    /// Fraction of (finite) source points within `inlier_distance_m` of the target.
+    pub fitness: f64,
+    /// RMS distance of those inliers, metres.
+    pub inlier_rmse_m: f64,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Whether the last step was below the convergence thresholds.
+    pub converged: bool,
+}
+
+/// Runs ICP from `init` (target-from-source).
+///
+/// `viewpoint_source`, when given, is the sensor position in the source frame: a
+/// correspondence is used only if the target normal faces the sensor (a visible surface cannot
+/// match a back face), which keeps thin parts (the nut's walls) from sliding onto their far side.
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] for fewer than 3 finite source points or an empty target;
+/// [`PerceptionError::InvalidParameter`] for point-to-plane without target normals.
+pub fn icp(
+    source: &[[f32; 3]],
+    target: &IcpTarget,
+    init: &Isometry3<f64>,
+    params: &IcpParams,
+    viewpoint_source: Option<Vector3<f64>>,
+) -> Result<IcpResult, PerceptionError> {
+    let src: Vec<Vector3<f64>> = source
+        .iter()
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .map(|p| crate::util::v64(*p))
+        .collect();
+    if src.len() < 3 || target.tree.is_empty() {
+        return Err(PerceptionError::TooFewPoints {
+            stage: "ICP",
+            needed: 3,
+            got: src.len().min(target.tree.len()),
+        });
+    }
+    let use_normals = params.method == IcpMethod::PointToPlane || viewpoint_source.is_some();
+    if use_normals && target.normals.len() != target.points.len() {
+        return Err(PerceptionError::InvalidParameter {
+            name: "target.normals",
+            reason: "point-to-plane ICP and viewpoint checks need one normal per target point"
+                .into(),
+        });
+    }
+    let stride = if params.max_source_points > 0 {
+        src.len().div_ceil(params.max_source_points).max(1)
+    } else {
+        1
+    };
+    let mut t = *init;
+    let mut max_d = params.max_correspondence_distance_m;
+    let mut converged = false;
+    let mut iterations = 0;
+    let mut pairs: Vec<(Vector3<f64>, Vector3<f64>, Vector3<f64>)> =
+        Vec::with_capacity(src.len() / stride + 1);
+    for _ in 0..params.max_iterations {
+        iterations += 1;
+        let eye = viewpoint_source.map(|v| t * nalgebra::Point3::from(v));
+        pairs.clear();
+        let mut sq = 0.0;
+        let md2 = (max_d * max_d) as f32;
+        for p in src.iter().step_by(stride) {
+            let pt = t * nalgebra::Point3::from(*p);
+            let q32 = [pt.x as f32, pt.y as f32, pt.z as f32];
+            if let Some((j, d2)) = target.tree.nearest_within(q32, md2) {
+                let q = crate::util::v64(target.points[j]);
+                let n = if use_normals {
+                    crate::util::v64(target.normals[j])
+                } else {
+                    Vector3::zeros()
+                };
+                if let Some(e) = eye {
+                    if n.dot(&(e.coords - q)) <= 0.0 {
+                        continue;
+                    }
+                }
+                sq += f64::from(d2);
+                pairs.push((pt.coords, q, n));
+            }
+        }
+        let needed = if params.method == IcpMethod::PointToPlane {
+            6
+        } else {
+            3
+        };
+        if pairs.len() < needed {
+            break;
+        }
+        let step = match params.method {
+            IcpMethod::PointToPoint => kabsch(&pairs),
+            IcpMethod::PointToPlane => point_to_plane_step(&pairs),
+        };
+        t = step * t;
+        let rmse = (sq / pairs.len() as f64).sqrt();
+        if params.adaptive_factor > 0.0 {
+            max_d =
+                (params.adaptive_factor * rmse).clamp(params.min_correspondence_distance_m, max_d);
+        }
+        if step.translation.vector.norm() < params.convergence_translation_m
+            && step.rotation.angle() < params.convergence_rotation_rad
+        {
+            converged = true;
+            break;
+        }
+    }
+    let (fitness, inlier_rmse_m) =
+        score(&src, target, &t, params.inlier_distance_m, viewpoint_source);
+    Ok(IcpResult {
+        transform: t,
+        fitness,
+        inlier_rmse_m,
+        iterations,
+        converged,
+    })
+}
+
+/// Fitness and inlier RMSE of `source` against `target` under `transform`.
+pub(crate) fn score(
+    src: &[Vector3<f64>],
+    target: &IcpTarget,
+    transform: &Isometry3<f64>,
+    inlier_distance_m: f64,
+    viewpoint_source: Option<Vector3<f64>>,
+) -> (f64, f64) {
+    let eye = viewpoint_source.map(|v| transform * nalgebra::Point3::from(v));
+    let d2max = (inlier_distance_m * inlier_distance_m) as f32;
+    let (mut n_in, mut sq) = (0usize, 0.0f64);
+    for p in src {
+        let pt = transform * nalgebra::Point3::from(*p);
+        if let Some((j, d2)) = target
+            .tree
+            .nearest_within([pt.x as f32, pt.y as f32, pt.z as f32], d2max)
+        {
+            if let (Some(e), Some(n)) = (eye, target.normals.get(j)) {
+                if crate::util::v64(*n).dot(&(e.coords - crate::util::v64(target.points[j]))) <= 0.0
+                {
+                    continue;
+                }
+            }
+            n_in += 1;
+            sq += f64::from(d2);
+        }
+    }
+    if n_in == 0 {
+        return (0.0, f64::INFINITY);
+    }
+    (n_in as f64 / src.len() as f64, (sq / n_in as f64).sqrt())
+}
+
+/// The rigid transform minimising Σ‖R p + t − q‖² (Kabsch, via SVD).
+fn kabsch(pairs: &[(Vector3<f64>, Vector3<f64>, Vector3<f64>)]) -> Isometry3<f64> {
+    let n = pairs.len() as f64;
+    let cp = pairs.iter().map(|x| x.0).sum::<Vector3<f64>>() / n;
+    let cq = pairs.iter().map(|x| x.1).sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (p, q, _) in pairs {
+        h += (p - cp) * (q - cq).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Isometry3::identity();
+    };
+    let mut v = v_t.transpose();
+    if (v * u.transpose()).determinant() < 0.0 {
+        let mut c = v.column_mut(2);
+        c *= -1.0;
+    }
+    let r = v * u.transpose();
+    let rot = UnitQuaternion::from_matrix(&r);
+    let t = cq - rot * cp;
+    Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+/// One Gauss–Newton step of point-to-plane ICP (small-angle linearisation, lightly damped so
+/// that symmetric, degenerate directions — a cylinder's spin — stay put).
+fn point_to_plane_step(pairs: &[(Vector3<f64>, Vector3<f64>, Vector3<f64>)]) -> Isometry3<f64> {
+    let mut a = Matrix6::zeros();
+    let mut b = Vector6::zeros();
+    for (p, q, n) in pairs {
+        let c = p.cross(n);
+        let j = Vector6::new(c.x, c.y, c.z, n.x, n.y, n.z);
+        let r = (p - q).dot(n);
+        a += j * j.transpose();
+        b += j * r;
+    }
+    let damping = 1e-6 * a.trace() / 6.0 + 1e-12;
+    for k in 0..6 {
+        a[(k, k)] += damping;
+    }
+    let Some(x) = a.cholesky().map(|c| c.solve(&(-b))) else {
+        return Isometry3::identity();
+    };
+    let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
+    Isometry3::from_parts(Translation3::new(x[3], x[4], x[5]), rot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ObjectModel;
+
+    /// A box sampled every 2 mm (the source) and its 1 mm sampling as the target.
+    fn cube_target() -> (ObjectModel, IcpTarget) {
+        let m = ObjectModel::cuboid("b", [0.03, 0.02, 0.015], [0; 3], 0.002);
+        let dense = ObjectModel::cuboid("b", [0.03, 0.02, 0.015], [0; 3], 0.001);
+        let t = IcpTarget::new(dense.points, dense.normals);
+        (m, t)
+    }
+
+    #[test]
+    fn both_methods_recover_a_moderate_transform() {
+        let (m, target) = cube_target();
+        // Source = model points seen through the inverse: target-from-source = truth.
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.004, -0.003, 0.002),
+            UnitQuaternion::from_euler_angles(0.08, -0.05, 0.12),
+        );
+        // Source: the 2 mm grid jittered within each face (±0.9 mm), as a scan samples a surface
+        // at no particular phase. (An unjittered grid against a grid target makes point-to-point
+        // lock onto the lattice: a fixed point about 1 mm off.)
+        let mut rng = crate::util::Rng::new(8);
+        let src: Vec<[f32; 3]> = m
+            .points
+            .iter()
+            .zip(&m.normals)
+            .map(|(p, n)| {
+                let mut p = crate::util::v64(*p);
+                for d in 0..3 {
+                    if n[d] == 0.0 {
+                        p[d] += rng.range(-0.0009, 0.0009);
+                    }
+                }
+                let q = truth.inverse() * nalgebra::Point3::from(p);
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
+            // Point-to-point creeps along the faces (small steps), so it may take many iterations.
+            let params = IcpParams {
+                method,
+                max_iterations: 200,
+                convergence_translation_m: 1e-7,
+                convergence_rotation_rad: 1e-7,
+                ..IcpParams::default()
+            };
+            let r = icp(&src, &target, &Isometry3::identity(), &params, None).unwrap();
+            let err = truth.inverse() * r.transform;
+            assert!(
+                err.translation.vector.norm() < 2e-4,
+                "{method:?}: {}",
+                err.translation.vector.norm()
+            );
+            assert!(
+                err.rotation.angle() < 2e-3,
+                "{method:?}: {}",
+                err.rotation.angle()
+            );
+            assert!(
+                r.fitness > 0.99 && r.inlier_rmse_m < 5e-4,
+                "{method:?} {r:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn errors_on_degenerate_input() {
+        let (_, target) = cube_target();
+        assert!(matches!(
+            icp(
+                &[[0.0; 3]; 2],
+                &target,
+                &Isometry3::identity(),
+                &IcpParams::default(),
+                None
+            ),
+            Err(PerceptionError::TooFewPoints { .. })
+        ));
+        let no_normals = IcpTarget::new(target.points.clone(), Vec::new());
+        assert!(matches!(
+            icp(
+                &target.points,
+                &no_normals,
+                &Isometry3::identity(),
+                &IcpParams::default(),
+                None
+            ),
+            Err(PerceptionError::InvalidParameter { .. })
+        ));
+    }
+}

@@ -1,0 +1,229 @@
+//! A static 3-D k-d tree over `f32` points: nearest-neighbour and radius queries.
+//!
+//! Built once (O(n log n), median splits on the widest axis, leaf buckets), queried many times:
+//! ICP builds one per object model at load time and one per cluster for coverage scoring.
+
+const LEAF_SIZE: usize = 8;
+
+#[derive(Debug, Clone, Copy)]
+enum Node {
+    /// Points `start..end` of the reordered array.
+    Leaf { start: u32, end: u32 },
+    /// Split on `dim` at `value`; children are the next node and `right`.
+    Split { dim: u8, value: f32, right: u32 },
+}
+
+/// A k-d tree. Query results are indices into the slice the tree was built from.
+#[derive(Debug, Clone)]
+pub struct KdTree {
+    points: Vec<[f32; 3]>,
+    indices: Vec<u32>,
+    nodes: Vec<Node>,
+}
+
+impl KdTree {
+    /// Builds a tree over `points` (non-finite points are skipped).
+    pub fn build(points: &[[f32; 3]]) -> Self {
+        let mut items: Vec<(u32, [f32; 3])> = points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.iter().all(|v| v.is_finite()))
+            .map(|(i, p)| (i as u32, *p))
+            .collect();
+        let mut nodes = Vec::with_capacity(2 * items.len() / LEAF_SIZE + 1);
+        if !items.is_empty() {
+            let n = items.len();
+            build_rec(&mut items, 0, n, &mut nodes);
+        }
+        Self {
+            points: items.iter().map(|(_, p)| *p).collect(),
+            indices: items.iter().map(|(i, _)| *i).collect(),
+            nodes,
+        }
+    }
+
+    /// Number of points in the tree.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Whether the tree is empty.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The nearest point to `q` within `max_dist2` (squared distance, m²): `(index, dist²)`.
+    pub fn nearest_within(&self, q: [f32; 3], max_dist2: f32) -> Option<(usize, f32)> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        let mut best = (u32::MAX, max_dist2);
+        self.nearest_rec(0, q, &mut best);
+        (best.0 != u32::MAX).then(|| (self.indices[best.0 as usize] as usize, best.1))
+    }
+
+    /// The nearest point to `q`: `(index, dist²)`; `None` for an empty tree.
+    pub fn nearest(&self, q: [f32; 3]) -> Option<(usize, f32)> {
+        self.nearest_within(q, f32::INFINITY)
+    }
+
+    fn nearest_rec(&self, node: usize, q: [f32; 3], best: &mut (u32, f32)) {
+        match self.nodes[node] {
+            Node::Leaf { start, end } => {
+                for k in start..end {
+                    let p = self.points[k as usize];
+                    let d = dist2(p, q);
+                    if d < best.1 {
+                        *best = (k, d);
+                    }
+                }
+            }
+            Node::Split { dim, value, right } => {
+                let diff = q[dim as usize] - value;
+                let (near, far) = if diff < 0.0 {
+                    (node + 1, right as usize)
+                } else {
+                    (right as usize, node + 1)
+                };
+                self.nearest_rec(near, q, best);
+                if diff * diff < best.1 {
+                    self.nearest_rec(far, q, best);
+                }
+            }
+        }
+    }
+
+    /// Appends to `out` the indices of all points within `radius_m` of `q`.
+    pub fn within_radius(&self, q: [f32; 3], radius_m: f32, out: &mut Vec<usize>) {
+        if !self.nodes.is_empty() {
+            self.radius_rec(0, q, radius_m * radius_m, out);
+        }
+    }
+
+    fn radius_rec(&self, node: usize, q: [f32; 3], r2: f32, out: &mut Vec<usize>) {
+        match self.nodes[node] {
+            Node::Leaf { start, end } => {
+                for k in start..end {
+                    if dist2(self.points[k as usize], q) <= r2 {
+                        out.push(self.indices[k as usize] as usize);
+                    }
+                }
+            }
+            Node::Split { dim, value, right } => {
+                let diff = q[dim as usize] - value;
+                if diff <= 0.0 || diff * diff <= r2 {
+                    self.radius_rec(node + 1, q, r2, out);
+                }
+                if diff >= 0.0 || diff * diff <= r2 {
+                    self.radius_rec(right as usize, q, r2, out);
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+    dx * dx + dy * dy + dz * dz
+}
+
+fn build_rec(items: &mut [(u32, [f32; 3])], start: usize, end: usize, nodes: &mut Vec<Node>) {
+    let slice = &mut items[start..end];
+    if slice.len() <= LEAF_SIZE {
+        nodes.push(Node::Leaf {
+            start: start as u32,
+            end: end as u32,
+        });
+        return;
+    }
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for (_, p) in slice.iter() {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    let dim = (0..3)
+        .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+        .unwrap_or(0);
+    let mid = slice.len() / 2;
+    slice.select_nth_unstable_by(mid, |a, b| a.1[dim].total_cmp(&b.1[dim]));
+    let value = slice[mid].1[dim];
+    let me = nodes.len();
+    nodes.push(Node::Split {
+        dim: dim as u8,
+        value,
+        right: 0,
+    });
+    build_rec(items, start, start + mid, nodes);
+    let right = nodes.len() as u32;
+    if let Node::Split { right: r, .. } = &mut nodes[me] {
+        *r = right;
+    }
+    build_rec(items, start + mid, end, nodes);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::Rng;
+
+    fn random_points(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut rng = Rng::new(seed);
+        (0..n)
+            .map(|_| {
+                [
+                    rng.uniform() as f32,
+                    rng.uniform() as f32,
+                    (0.1 * rng.uniform()) as f32,
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn nearest_matches_brute_force() {
+        let pts = random_points(2000, 1);
+        let tree = KdTree::build(&pts);
+        let queries = random_points(300, 2);
+        for q in queries {
+            let (i, d) = tree.nearest(q).unwrap();
+            let (bi, bd) = pts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (i, dist2(*p, q)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            assert_eq!(d, bd);
+            assert!(i == bi || dist2(pts[i], q) == bd);
+        }
+    }
+
+    #[test]
+    fn radius_matches_brute_force_and_bound_is_respected() {
+        let pts = random_points(1500, 3);
+        let tree = KdTree::build(&pts);
+        for q in random_points(50, 4) {
+            let mut got = Vec::new();
+            tree.within_radius(q, 0.07, &mut got);
+            got.sort_unstable();
+            let want: Vec<usize> = (0..pts.len())
+                .filter(|&i| dist2(pts[i], q) <= 0.07 * 0.07)
+                .collect();
+            assert_eq!(got, want);
+            if let Some((_, d)) = tree.nearest_within(q, 1e-6) {
+                assert!(d < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn skips_non_finite_and_handles_empty() {
+        let tree = KdTree::build(&[[f32::NAN, 0.0, 0.0], [1.0, 1.0, 1.0]]);
+        assert_eq!(tree.len(), 1);
+        assert_eq!(tree.nearest([0.0, 0.0, 0.0]).unwrap().0, 1);
+        assert!(KdTree::build(&[]).nearest([0.0; 3]).is_none());
+    }
+}

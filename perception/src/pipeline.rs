@@ -1,0 +1,409 @@
+//! The whole pipeline: crop → RANSAC table plane → plane and workspace removal → voxel grid →
+//! DBSCAN → colour statistics → gated association (colour, size, then ICP fit; Hungarian) →
+//! pose per object, with per-stage timings.
+//!
+//! The plane is fitted on the full-resolution crop (RANSAC scores on a random sample, so it
+//! costs the same whatever the cloud size) and the voxel grid runs only on what is left above
+//! the table: downsampling the whole table first would cost more than everything else together.
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::cloud::{parse_pointcloud2, CloudLayout};
+use crate::color::ColorStats;
+use crate::dbscan::{dbscan, DbscanParams};
+use crate::model::ObjectModel;
+use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
+use crate::pose::{estimate_pose, PoseEstimate, PoseParams, PreparedModel};
+use crate::voxel::voxel_downsample;
+use crate::workspace::{crop_to_world, Workspace};
+use crate::{Cloud, PerceptionError};
+
+/// What is known about the table in advance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TablePrior {
+    /// Height of the table top, metres, world frame.
+    pub top_z_m: f64,
+    /// Centre of the table top (x, y), metres, world frame.
+    pub center_xy_m: [f64; 2],
+    /// Size of the table top (x, y), metres.
+    pub size_xy_m: [f64; 2],
+}
+
+/// Pipeline parameters (defaults tuned for a 640×480 depth camera about 1 m from a tabletop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineParams {
+    /// The workspace box starts this far under the table top, metres.
+    pub workspace_below_m: f64,
+    /// … and ends this far above it, metres.
+    pub workspace_above_m: f64,
+    /// … and is this much smaller than the table on each side, metres.
+    pub workspace_edge_margin_m: f64,
+    /// RANSAC settings (the prior is filled in from the table prior).
+    pub plane: PlaneParams,
+    /// Largest tilt of the table from horizontal, radians.
+    pub plane_max_angle_rad: f64,
+    /// Largest error of the table height prior, metres.
+    pub plane_max_height_error_m: f64,
+    /// Points less than this above the fitted plane are table, metres.
+    pub object_min_height_m: f64,
+    /// Voxel edge for the object points, metres.
+    pub voxel_size_m: f64,
+    /// Clustering.
+    pub dbscan: DbscanParams,
+    /// Largest rg-chromaticity distance between a cluster and a model colour.
+    pub color_gate: f64,
+    /// A cluster may extend at most this factor times the model's radius from its centroid.
+    pub max_extent_ratio: f64,
+    /// Pose estimation.
+    pub pose: PoseParams,
+    /// Below this fitness the pose is withheld (status `Rejected`).
+    pub min_fitness: f64,
+    /// Below this coverage the pose is flagged `Occluded`.
+    pub min_coverage: f64,
+}
+
+impl Default for PipelineParams {
+    fn default() -> Self {
+        Self {
+            workspace_below_m: 0.03,
+            workspace_above_m: 0.30,
+            workspace_edge_margin_m: 0.01,
+            plane: PlaneParams::default(),
+            plane_max_angle_rad: 10f64.to_radians(),
+            plane_max_height_error_m: 0.03,
+            object_min_height_m: 0.005,
+            voxel_size_m: 0.003,
+            dbscan: DbscanParams::default(),
+            color_gate: 0.08,
+            max_extent_ratio: 1.5,
+            pose: PoseParams::default(),
+            min_fitness: 0.6,
+            min_coverage: 0.3,
+        }
+    }
+}
+
+/// What became of an object model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectStatus {
+    /// Found, with a pose that fits well.
+    Detected,
+    /// Found, but only part of its visible surface is in the cloud: the pose is given and
+    /// flagged (low confidence).
+    Occluded,
+    /// A cluster matched by colour, but the model does not fit it: no pose.
+    Rejected,
+    /// No cluster matched: no pose.
+    Missing,
+}
+
+/// The result for one object model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectEstimate {
+    /// The model id.
+    pub model_id: String,
+    /// What became of it.
+    pub status: ObjectStatus,
+    /// World-from-model pose (`Detected` and `Occluded` only).
+    pub world_from_model: Option<Isometry3<f64>>,
+    /// ICP fit and coverage (absent for `Missing`).
+    pub fit: Option<PoseEstimate>,
+    /// 0–1, see [`PoseEstimate::confidence`]; 0 without a pose.
+    pub confidence: f64,
+    /// Index of the matched cluster in [`Estimate::clusters`].
+    pub cluster: Option<usize>,
+    /// rg-chromaticity distance between the cluster and the model colour.
+    pub color_distance: Option<f64>,
+}
+
+/// One cluster above the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterInfo {
+    /// Points (voxels) in the cluster.
+    pub points: usize,
+    /// Centroid, world frame, metres.
+    pub centroid_world_m: [f64; 3],
+    /// Colour statistics.
+    pub color: ColorStats,
+    /// The model it was assigned to, `None` if unmatched (an unknown object or clutter).
+    pub model_id: Option<String>,
+}
+
+/// Milliseconds spent in each stage.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct StageTimings {
+    /// Parsing the PointCloud2 buffer (0 when the cloud was given parsed).
+    pub parse_ms: f64,
+    /// Transform to world and workspace crop.
+    pub crop_ms: f64,
+    /// RANSAC plane fit and refinement.
+    pub plane_ms: f64,
+    /// Plane removal.
+    pub segment_ms: f64,
+    /// Voxel downsampling of the object points.
+    pub voxel_ms: f64,
+    /// DBSCAN.
+    pub cluster_ms: f64,
+    /// Colour statistics and gating.
+    pub color_ms: f64,
+    /// ICP (all hypotheses and candidate pairs) and assignment.
+    pub pose_ms: f64,
+    /// Everything.
+    pub total_ms: f64,
+}
+
+/// The pipeline's output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// One entry per model, in the order of the models given to [`Pipeline::new`].
+    pub objects: Vec<ObjectEstimate>,
+    /// All clusters, largest first.
+    pub clusters: Vec<ClusterInfo>,
+    /// The table plane.
+    pub plane: PlaneFit,
+    /// Stage timings.
+    pub timings: StageTimings,
+}
+
+/// The pipeline with its prepared models.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    /// Parameters.
+    pub params: PipelineParams,
+    models: Vec<PreparedModel>,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Pipeline {
+    /// Prepares the models (k-d trees) once.
+    pub fn new(models: Vec<ObjectModel>, params: PipelineParams) -> Self {
+        Self {
+            params,
+            models: models.into_iter().map(PreparedModel::new).collect(),
+        }
+    }
+
+    /// The prepared models.
+    pub fn models(&self) -> &[PreparedModel] {
+        &self.models
+    }
+
+    /// Parses a PointCloud2 buffer and runs [`Pipeline::estimate`]; `parse_ms` is filled in.
+    ///
+    /// # Errors
+    /// As [`parse_pointcloud2`] and [`Pipeline::estimate`].
+    pub fn estimate_pointcloud2(
+        &self,
+        layout: &CloudLayout,
+        data: &[u8],
+        world_from_camera: &Isometry3<f64>,
+        table: &TablePrior,
+    ) -> Result<Estimate, PerceptionError> {
+        let t0 = Instant::now();
+        let cloud = parse_pointcloud2(layout, data)?;
+        let parse_ms = ms(t0);
+        let mut e = self.estimate(&cloud, world_from_camera, table)?;
+        e.timings.parse_ms = parse_ms;
+        e.timings.total_ms += parse_ms;
+        Ok(e)
+    }
+
+    /// Estimates every model's pose from a camera-frame cloud.
+    ///
+    /// # Errors
+    /// [`PerceptionError::EmptyCloud`], [`PerceptionError::AllNan`], [`PerceptionError::NoPlane`]
+    /// (also when nothing is left inside the workspace).
+    pub fn estimate(
+        &self,
+        cloud: &Cloud,
+        world_from_camera: &Isometry3<f64>,
+        table: &TablePrior,
+    ) -> Result<Estimate, PerceptionError> {
+        let p = &self.params;
+        let start = Instant::now();
+        let mut tm = StageTimings::default();
+
+        let t = Instant::now();
+        let ws = Workspace::above_table(
+            table.center_xy_m,
+            table.size_xy_m,
+            table.top_z_m,
+            p.workspace_below_m,
+            p.workspace_above_m,
+            p.workspace_edge_margin_m,
+        );
+        let world = crop_to_world(cloud, world_from_camera, &ws)?;
+        tm.crop_ms = ms(t);
+
+        let t = Instant::now();
+        let mut plane_params = p.plane;
+        plane_params.prior = Some(PlanePrior {
+            point: Some(Vector3::new(
+                table.center_xy_m[0],
+                table.center_xy_m[1],
+                table.top_z_m,
+            )),
+            ..PlanePrior::horizontal_table(
+                table.top_z_m,
+                p.plane_max_angle_rad,
+                p.plane_max_height_error_m,
+            )
+        });
+        let plane = match fit_plane_ransac(&world, &plane_params) {
+            Err(PerceptionError::TooFewPoints { .. }) => {
+                return Err(PerceptionError::NoPlane {
+                    best_inliers: 0,
+                    min_inliers: 3,
+                })
+            }
+            other => other?,
+        };
+        tm.plane_ms = ms(t);
+
+        let t = Instant::now();
+        let above = remove_plane(
+            &world,
+            &plane.plane,
+            p.object_min_height_m,
+            p.workspace_above_m,
+        );
+        tm.segment_ms = ms(t);
+
+        let t = Instant::now();
+        let objects_cloud = voxel_downsample(&above, p.voxel_size_m)?;
+        tm.voxel_ms = ms(t);
+
+        let t = Instant::now();
+        let clustering = dbscan(&objects_cloud, &p.dbscan)?;
+        tm.cluster_ms = ms(t);
+
+        let t = Instant::now();
+        let cluster_pts: Vec<Vec<[f32; 3]>> = clustering
+            .clusters
+            .iter()
+            .map(|c| c.iter().map(|&i| objects_cloud.point(i)).collect())
+            .collect();
+        let mut clusters: Vec<ClusterInfo> = clustering
+            .clusters
+            .iter()
+            .zip(&cluster_pts)
+            .map(|(idx, pts)| {
+                let n = pts.len() as f64;
+                let c = pts.iter().fold([0.0; 3], |a, q| {
+                    [
+                        a[0] + f64::from(q[0]),
+                        a[1] + f64::from(q[1]),
+                        a[2] + f64::from(q[2]),
+                    ]
+                });
+                ClusterInfo {
+                    points: pts.len(),
+                    centroid_world_m: c.map(|v| v / n),
+                    color: ColorStats::from_colors(idx.iter().map(|&i| objects_cloud.color(i))),
+                    model_id: None,
+                }
+            })
+            .collect();
+        // Gates: colour, then size.
+        let mut gated: Vec<(usize, usize, f64)> = Vec::new();
+        for (ci, info) in clusters.iter().enumerate() {
+            let extent = cluster_pts[ci]
+                .iter()
+                .map(|q| {
+                    let d = [
+                        f64::from(q[0]) - info.centroid_world_m[0],
+                        f64::from(q[1]) - info.centroid_world_m[1],
+                        f64::from(q[2]) - info.centroid_world_m[2],
+                    ];
+                    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+                })
+                .fold(0.0, f64::max);
+            for (mi, m) in self.models.iter().enumerate() {
+                let cd = f64::from(info.color.distance_to(m.model.color_rgb));
+                if cd <= p.color_gate && extent <= p.max_extent_ratio * m.radius_m + p.voxel_size_m
+                {
+                    gated.push((ci, mi, cd));
+                }
+            }
+        }
+        tm.color_ms = ms(t);
+
+        // ICP on every gated pair; cost combines colour and fit; Hungarian picks the pairs.
+        let t = Instant::now();
+        let camera = world_from_camera.translation.vector;
+        let inlier_d = p.pose.fine.inlier_distance_m;
+        let mut fits: Vec<Option<PoseEstimate>> = Vec::with_capacity(gated.len());
+        let mut cost = vec![vec![f64::INFINITY; self.models.len()]; clusters.len()];
+        for &(ci, mi, cd) in &gated {
+            let fit = estimate_pose(
+                &cluster_pts[ci],
+                &self.models[mi],
+                &plane.plane,
+                &camera,
+                &p.pose,
+            )
+            .ok();
+            if let Some(f) = &fit {
+                cost[ci][mi] = cd / p.color_gate
+                    + 2.0 * (1.0 - f.fitness)
+                    + (f.inlier_rmse_m / inlier_d).min(2.0)
+                    + (1.0 - f.coverage.min(1.0));
+            }
+            fits.push(fit);
+        }
+        let assignment = crate::associate::hungarian(&cost);
+        let mut objects: Vec<ObjectEstimate> = self
+            .models
+            .iter()
+            .map(|m| ObjectEstimate {
+                model_id: m.model.id.clone(),
+                status: ObjectStatus::Missing,
+                world_from_model: None,
+                fit: None,
+                confidence: 0.0,
+                cluster: None,
+                color_distance: None,
+            })
+            .collect();
+        for (ci, mi) in assignment.iter().enumerate() {
+            let Some(mi) = *mi else { continue };
+            let k = gated
+                .iter()
+                .position(|&(c, m, _)| c == ci && m == mi)
+                .expect("assigned pairs are gated");
+            let (fit, cd) = (fits[k], gated[k].2);
+            let o = &mut objects[mi];
+            o.cluster = Some(ci);
+            o.color_distance = Some(cd);
+            o.fit = fit;
+            clusters[ci].model_id = Some(o.model_id.clone());
+            if let Some(f) = fit {
+                if f.fitness < p.min_fitness {
+                    o.status = ObjectStatus::Rejected;
+                } else {
+                    o.status = if f.coverage < p.min_coverage {
+                        ObjectStatus::Occluded
+                    } else {
+                        ObjectStatus::Detected
+                    };
+                    o.world_from_model = Some(f.world_from_model);
+                    o.confidence = f.confidence(inlier_d);
+                }
+            }
+        }
+        tm.pose_ms = ms(t);
+        tm.total_ms = ms(start);
+        Ok(Estimate {
+            objects,
+            clusters,
+            plane,
+            timings: tm,
+        })
+    }
+}

@@ -1,0 +1,486 @@
+//! Object pose from a cluster: initial guesses from the centroid and principal axes with
+//! several yaw hypotheses (so the guess need not be close), coarse ICP on each, fine ICP on the
+//! best, and a visibility-aware coverage score.
+
+use std::f64::consts::TAU;
+
+use nalgebra::{
+    Isometry3, Matrix2, Matrix3, Point3, Rotation3, SymmetricEigen, Translation3, UnitQuaternion,
+    Vector3,
+};
+
+use crate::icp::{icp, IcpMethod, IcpParams, IcpTarget};
+use crate::kdtree::KdTree;
+use crate::model::{ObjectModel, Symmetry};
+use crate::plane::Plane;
+use crate::PerceptionError;
+
+/// A model ready for pose estimation: the k-d tree and a few derived sizes, built once.
+#[derive(Debug, Clone)]
+pub struct PreparedModel {
+    /// The model.
+    pub model: ObjectModel,
+    /// Its points as an ICP target.
+    pub target: IcpTarget,
+    /// Lowest z of the model points (the resting face), metres, model frame.
+    pub z_min_m: f64,
+    /// Largest distance of a model point from the z axis, metres.
+    pub radius_xy_m: f64,
+    /// Largest distance of a model point from the origin, metres.
+    pub radius_m: f64,
+    /// Angle of the model's principal horizontal axis from +x, radians.
+    pub principal_yaw_rad: f64,
+}
+
+impl PreparedModel {
+    /// Prepares `model`.
+    pub fn new(model: ObjectModel) -> Self {
+        let target = IcpTarget::new(model.points.clone(), model.normals.clone());
+        let (lo, _) = model.bounds();
+        let pts: Vec<Vector3<f64>> = model.points.iter().map(|p| crate::util::v64(*p)).collect();
+        let radius_xy_m = pts.iter().map(|p| p.xy().norm()).fold(0.0, f64::max);
+        let radius_m = pts.iter().map(|p| p.norm()).fold(0.0, f64::max);
+        let principal_yaw_rad = principal_yaw(pts.iter().map(|p| [p.x, p.y]));
+        Self {
+            model,
+            target,
+            z_min_m: lo[2],
+            radius_xy_m,
+            radius_m,
+            principal_yaw_rad,
+        }
+    }
+}
+
+/// Angle of the principal axis of 2-D points, radians in (−π/2, π/2].
+fn principal_yaw(pts: impl Iterator<Item = [f64; 2]> + Clone) -> f64 {
+    let n = pts.clone().count().max(1) as f64;
+    let (sx, sy) = pts
+        .clone()
+        .fold((0.0, 0.0), |a, p| (a.0 + p[0], a.1 + p[1]));
+    let (mx, my) = (sx / n, sy / n);
+    let mut c = Matrix2::zeros();
+    for p in pts {
+        let d = nalgebra::Vector2::new(p[0] - mx, p[1] - my);
+        c += d * d.transpose();
+    }
+    let e = SymmetricEigen::new(c);
+    let v = e.eigenvectors.column(e.eigenvalues.imax());
+    v[1].atan2(v[0])
+}
+
+/// Pose-estimation parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseParams {
+    /// Objects rest upright on the table (model +z along the table normal): hypotheses vary
+    /// only the yaw. Otherwise hypotheses come from the cluster's 3-D principal axes.
+    pub upright: bool,
+    /// Yaw hypotheses over a full turn (fewer for models with symmetry about z: a cube needs
+    /// only a quarter turn, a cylinder one).
+    pub yaw_hypotheses: usize,
+    /// ICP run on every hypothesis (few iterations, few points).
+    pub coarse: IcpParams,
+    /// ICP run on the best hypotheses (all points, to convergence).
+    pub fine: IcpParams,
+    /// How many of the best coarse hypotheses get the fine ICP.
+    pub refine_top: usize,
+    /// The initial centre is pushed away from the camera by this fraction of the model's
+    /// horizontal radius (the visible points' centroid is biased toward the camera).
+    pub center_bias_fraction: f64,
+    /// Model points within this distance of a cluster point count as seen, metres (coverage).
+    pub coverage_distance_m: f64,
+    /// Model points lower than this above the table are not expected to be seen (they were
+    /// removed with the plane), metres.
+    pub hidden_below_height_m: f64,
+}
+
+impl Default for PoseParams {
+    fn default() -> Self {
+        Self {
+            upright: true,
+            yaw_hypotheses: 8,
+            coarse: IcpParams {
+                method: IcpMethod::PointToPlane,
+                max_iterations: 8,
+                max_correspondence_distance_m: 0.03,
+                min_correspondence_distance_m: 0.006,
+                max_source_points: 100,
+                ..IcpParams::default()
+            },
+            fine: IcpParams {
+                method: IcpMethod::PointToPlane,
+                max_iterations: 30,
+                max_correspondence_distance_m: 0.012,
+                min_correspondence_distance_m: 0.003,
+                max_source_points: 600,
+                ..IcpParams::default()
+            },
+            refine_top: 2,
+            center_bias_fraction: 0.4,
+            coverage_distance_m: 0.005,
+            hidden_below_height_m: 0.006,
+        }
+    }
+}
+
+/// A pose estimate with its quality figures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseEstimate {
+    /// World-from-model pose (canonical among the symmetric equivalents: most upright, then
+    /// smallest yaw).
+    pub world_from_model: Isometry3<f64>,
+    /// Fraction of cluster points within the inlier distance of the model.
+    pub fitness: f64,
+    /// RMS distance of those inliers, metres.
+    pub inlier_rmse_m: f64,
+    /// Fraction of the model's camera-facing surface (above the removed band) that the cluster
+    /// covers: low when the object is occluded or only partly in view.
+    pub coverage: f64,
+    /// Hypotheses tried.
+    pub hypotheses: usize,
+    /// Whether the fine ICP converged.
+    pub converged: bool,
+}
+
+impl PoseEstimate {
+    /// A 0–1 figure combining fitness, RMSE (relative to `inlier_distance_m`) and coverage.
+    pub fn confidence(&self, inlier_distance_m: f64) -> f64 {
+        let rel = self.inlier_rmse_m / inlier_distance_m;
+        (self.fitness * self.coverage.min(1.0) / (1.0 + rel * rel)).clamp(0.0, 1.0)
+    }
+}
+
+/// The hypothesis score: fitness, discounted for a large RMSE.
+fn hypothesis_score(fitness: f64, rmse_m: f64, inlier_distance_m: f64) -> f64 {
+    fitness * (1.0 - 0.5 * (rmse_m / inlier_distance_m).min(1.0))
+}
+
+/// Initial world-from-model guesses for `cluster`.
+pub fn initial_hypotheses(
+    cluster: &[Vector3<f64>],
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Vec<Isometry3<f64>> {
+    let n = cluster.len().max(1) as f64;
+    let c = cluster.iter().sum::<Vector3<f64>>() / n;
+    let up = table.normal;
+    let align = UnitQuaternion::rotation_between(&Vector3::z(), &up)
+        .unwrap_or_else(UnitQuaternion::identity);
+    // Table-plane axes.
+    let ex = align * Vector3::x();
+    let ey = align * Vector3::y();
+    let fold = model.model.symmetry.z_fold();
+    let k = match fold {
+        None => 1,
+        Some(f) => params.yaw_hypotheses.div_ceil(f).max(1),
+    };
+    let period = TAU / fold.unwrap_or(1) as f64;
+    let mut out = Vec::new();
+    if params.upright {
+        let on_table = c - up * (up.dot(&c) + table.offset_m);
+        let view = on_table - (camera_world - up * (up.dot(camera_world) + table.offset_m));
+        let away = if view.norm() > 1e-9 {
+            view.normalize()
+        } else {
+            Vector3::zeros()
+        };
+        let center = on_table
+            + away * params.center_bias_fraction * model.radius_xy_m
+            + up * (-model.z_min_m);
+        let yaw0 = principal_yaw(cluster.iter().map(|p| [(p - c).dot(&ex), (p - c).dot(&ey)]))
+            - model.principal_yaw_rad;
+        for i in 0..k {
+            let yaw = yaw0 + period * i as f64 / k as f64;
+            let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+            out.push(Isometry3::from_parts(Translation3::from(center), rot));
+        }
+    } else {
+        let mut cov = Matrix3::zeros();
+        for p in cluster {
+            cov += (p - c) * (p - c).transpose();
+        }
+        let e = SymmetricEigen::new(cov);
+        let mut idx = [0usize, 1, 2];
+        idx.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+        let cluster_axes = Matrix3::from_columns(&[
+            e.eigenvectors.column(idx[0]).into_owned(),
+            e.eigenvectors.column(idx[1]).into_owned(),
+            e.eigenvectors.column(idx[2]).into_owned(),
+        ]);
+        let mpts: Vec<Vector3<f64>> = model
+            .model
+            .points
+            .iter()
+            .map(|p| crate::util::v64(*p))
+            .collect();
+        let mc = mpts.iter().sum::<Vector3<f64>>() / mpts.len().max(1) as f64;
+        let mut mcov = Matrix3::zeros();
+        for p in &mpts {
+            mcov += (p - mc) * (p - mc).transpose();
+        }
+        let me = SymmetricEigen::new(mcov);
+        let mut midx = [0usize, 1, 2];
+        midx.sort_by(|&a, &b| me.eigenvalues[b].total_cmp(&me.eigenvalues[a]));
+        let model_axes = Matrix3::from_columns(&[
+            me.eigenvectors.column(midx[0]).into_owned(),
+            me.eigenvectors.column(midx[1]).into_owned(),
+            me.eigenvectors.column(midx[2]).into_owned(),
+        ]);
+        let view = (c - camera_world)
+            .try_normalize(1e-9)
+            .unwrap_or_else(Vector3::zeros);
+        let center_hint = c + view * params.center_bias_fraction * model.radius_m;
+        for signs in [
+            [1.0, 1.0, 1.0],
+            [-1.0, -1.0, 1.0],
+            [-1.0, 1.0, -1.0],
+            [1.0, -1.0, -1.0],
+        ] {
+            let s = Matrix3::from_diagonal(&Vector3::from(signs));
+            let mut ca = cluster_axes * s;
+            if ca.determinant() * model_axes.determinant() < 0.0 {
+                let mut col = ca.column_mut(2);
+                col *= -1.0;
+            }
+            for i in 0..k.min(4) {
+                let spin = Rotation3::from_axis_angle(
+                    &nalgebra::Unit::new_normalize(ca.column(2).into_owned()),
+                    period * i as f64 / k.min(4) as f64,
+                );
+                let r = spin.matrix() * ca * model_axes.transpose();
+                let rot = UnitQuaternion::from_matrix(&r);
+                // Place the model's centroid at the biased cluster centroid.
+                let t = center_hint - rot * mc;
+                out.push(Isometry3::from_parts(Translation3::from(t), rot));
+            }
+        }
+    }
+    out
+}
+
+/// Estimates the pose of `model` from its cluster (world-frame points).
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] for fewer than 6 points.
+pub fn estimate_pose(
+    cluster: &[[f32; 3]],
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Result<PoseEstimate, PerceptionError> {
+    if cluster.len() < 6 {
+        return Err(PerceptionError::TooFewPoints {
+            stage: "pose estimation",
+            needed: 6,
+            got: cluster.len(),
+        });
+    }
+    let pts: Vec<Vector3<f64>> = cluster.iter().map(|p| crate::util::v64(*p)).collect();
+    let hyps = initial_hypotheses(&pts, model, table, camera_world, params);
+    let mut coarse = Vec::with_capacity(hyps.len());
+    for h in &hyps {
+        let r = icp(
+            cluster,
+            &model.target,
+            &h.inverse(),
+            &params.coarse,
+            Some(*camera_world),
+        )?;
+        coarse.push((
+            hypothesis_score(r.fitness, r.inlier_rmse_m, params.coarse.inlier_distance_m),
+            r,
+        ));
+    }
+    coarse.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut best: Option<(f64, crate::icp::IcpResult)> = None;
+    for (_, c) in coarse.iter().take(params.refine_top.max(1)) {
+        let r = icp(
+            cluster,
+            &model.target,
+            &c.transform,
+            &params.fine,
+            Some(*camera_world),
+        )?;
+        let s = hypothesis_score(r.fitness, r.inlier_rmse_m, params.fine.inlier_distance_m);
+        if best.is_none_or(|(bs, _)| s > bs) {
+            best = Some((s, r));
+        }
+    }
+    let Some((_, r)) = best else {
+        return Err(PerceptionError::TooFewPoints {
+            stage: "pose estimation",
+            needed: 6,
+            got: 0,
+        });
+    };
+    let world_from_model =
+        canonical_pose(&r.transform.inverse(), &model.model.symmetry, &table.normal);
+    let coverage = coverage(
+        cluster,
+        &model.model,
+        &world_from_model,
+        table,
+        camera_world,
+        params,
+    );
+    Ok(PoseEstimate {
+        world_from_model,
+        fitness: r.fitness,
+        inlier_rmse_m: r.inlier_rmse_m,
+        coverage,
+        hypotheses: hyps.len(),
+        converged: r.converged,
+    })
+}
+
+/// Among `pose · S` for the symmetry rotations S, the one whose +z is most aligned with `up`,
+/// then the one with the smallest rotation angle (so a cube is reported upright with |yaw| ≤ 45°).
+pub fn canonical_pose(
+    pose: &Isometry3<f64>,
+    symmetry: &Symmetry,
+    up: &Vector3<f64>,
+) -> Isometry3<f64> {
+    let r = pose.rotation.to_rotation_matrix();
+    let mut best = (f64::NEG_INFINITY, f64::INFINITY, *pose);
+    for s in &symmetry.rotations {
+        let rs = r.matrix() * s;
+        let upness = (rs * Vector3::z()).dot(up);
+        let rot = UnitQuaternion::from_matrix(&rs);
+        let angle = rot.angle();
+        let better = upness > best.0 + 1e-6 || ((upness - best.0).abs() <= 1e-6 && angle < best.1);
+        if better {
+            best = (upness, angle, Isometry3::from_parts(pose.translation, rot));
+        }
+    }
+    best.2
+}
+
+/// Fraction of the model's camera-facing points (above the removed table band) that have a
+/// cluster point within `coverage_distance_m`.
+fn coverage(
+    cluster: &[[f32; 3]],
+    model: &ObjectModel,
+    pose: &Isometry3<f64>,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> f64 {
+    let tree = KdTree::build(cluster);
+    let d2 = (params.coverage_distance_m * params.coverage_distance_m) as f32;
+    let (mut expected, mut seen) = (0usize, 0usize);
+    for (p, n) in model.points.iter().zip(&model.normals) {
+        let pw = pose * Point3::from(crate::util::v64(*p));
+        let nw = pose.rotation * crate::util::v64(*n);
+        let to_cam = camera_world - pw.coords;
+        if nw.dot(&to_cam) <= 0.1 * to_cam.norm() {
+            continue;
+        }
+        let pw32 = [pw.x as f32, pw.y as f32, pw.z as f32];
+        if table.signed_distance(pw32) < params.hidden_below_height_m {
+            continue;
+        }
+        expected += 1;
+        if tree.nearest_within(pw32, d2).is_some() {
+            seen += 1;
+        }
+    }
+    if expected == 0 {
+        0.0
+    } else {
+        seen as f64 / expected as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::pose_xyz_yaw;
+
+    /// Camera-facing model points (a crude visibility model: normal toward the camera) in the
+    /// world, with a little noise.
+    fn visible_points(
+        model: &ObjectModel,
+        pose: &Isometry3<f64>,
+        cam: &Vector3<f64>,
+        seed: u64,
+    ) -> Vec<[f32; 3]> {
+        let mut rng = crate::util::Rng::new(seed);
+        model
+            .points
+            .iter()
+            .zip(&model.normals)
+            .filter_map(|(p, n)| {
+                let pw = pose * Point3::from(crate::util::v64(*p));
+                let nw = pose.rotation * crate::util::v64(*n);
+                (nw.dot(&(cam - pw.coords)) > 0.2 * (cam - pw.coords).norm() && pw.z > 0.806).then(
+                    || {
+                        [
+                            pw.x + 0.0005 * rng.normal(),
+                            pw.y + 0.0005 * rng.normal(),
+                            pw.z + 0.0005 * rng.normal(),
+                        ]
+                        .map(|v| v as f32)
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn recovers_the_nut_from_any_yaw() {
+        let nut = PreparedModel::new(ObjectModel::square_nut("nut", [0; 3], true, 0.002));
+        let table = Plane::from_point_normal(Vector3::new(0.0, 0.0, 0.8), Vector3::z());
+        let cam = Vector3::new(0.6, 0.0, 1.4);
+        for (i, yaw) in [0.3, 1.9, 3.5, 5.2, -2.8].into_iter().enumerate() {
+            let truth = pose_xyz_yaw([-0.1, 0.15, 0.81], yaw);
+            let cluster = visible_points(&nut.model, &truth, &cam, i as u64);
+            let est = estimate_pose(&cluster, &nut, &table, &cam, &PoseParams::default()).unwrap();
+            let dt = (est.world_from_model.translation.vector - truth.translation.vector).norm();
+            let dr = nut.model.symmetry.rotation_error_rad(
+                est.world_from_model.rotation.to_rotation_matrix().matrix(),
+                truth.rotation.to_rotation_matrix().matrix(),
+            );
+            assert!(dt < 0.002 && dr < 0.03, "yaw {yaw}: {dt} m, {dr} rad");
+            assert!(est.fitness > 0.95 && est.coverage > 0.6, "{est:?}");
+        }
+    }
+
+    #[test]
+    fn free_orientation_from_a_far_guess() {
+        // A box lying on its side, tilted: upright = false uses the 3-D principal axes.
+        let model = PreparedModel::new(ObjectModel::cuboid("b", [0.04, 0.02, 0.01], [0; 3], 0.002));
+        let table = Plane::from_point_normal(Vector3::new(0.0, 0.0, 0.0), Vector3::z());
+        let cam = Vector3::new(0.5, 0.2, 0.6);
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.05, -0.02, 0.1),
+            UnitQuaternion::from_euler_angles(0.9, -0.4, 2.2),
+        );
+        let mut rng = crate::util::Rng::new(3);
+        let cluster: Vec<[f32; 3]> = model
+            .model
+            .points
+            .iter()
+            .zip(&model.model.normals)
+            .filter_map(|(p, n)| {
+                let pw = truth * Point3::from(crate::util::v64(*p));
+                ((truth.rotation * crate::util::v64(*n)).dot(&(cam - pw.coords)) > 0.0)
+                    .then(|| [pw.x + 0.0003 * rng.normal(), pw.y, pw.z].map(|v| v as f32))
+            })
+            .collect();
+        let params = PoseParams {
+            upright: false,
+            hidden_below_height_m: -1.0,
+            ..PoseParams::default()
+        };
+        let est = estimate_pose(&cluster, &model, &table, &cam, &params).unwrap();
+        let dt = (est.world_from_model.translation.vector - truth.translation.vector).norm();
+        let dr = model.model.symmetry.rotation_error_rad(
+            est.world_from_model.rotation.to_rotation_matrix().matrix(),
+            truth.rotation.to_rotation_matrix().matrix(),
+        );
+        assert!(dt < 0.002 && dr < 0.03, "{dt} m, {dr} rad");
+    }
+}
