@@ -202,6 +202,29 @@ impl Shape {
         self.local_aabb().transformed(pose)
     }
 
+    /// The support value of the shape placed at `pose` along `direction`: the largest
+    /// `direction · p` over the shape's points `p` (exact for every primitive; `direction`
+    /// need not be unit length). For example `-s.max_along(&pose, &-Vector3::z())` is the
+    /// height of the shape's lowest point.
+    pub fn max_along(&self, pose: &Isometry3<f64>, direction: &Vector3<f64>) -> f64 {
+        let c = pose.translation.vector.dot(direction);
+        let local = pose.rotation.inverse() * direction;
+        match *self {
+            Shape::Sphere { radius_m } => c + radius_m * direction.norm(),
+            Shape::Capsule {
+                radius_m,
+                half_length_m,
+            } => c + half_length_m * local.z.abs() + radius_m * direction.norm(),
+            Shape::Cuboid { half_extents_m: h } => {
+                c + h.x * local.x.abs() + h.y * local.y.abs() + h.z * local.z.abs()
+            }
+            Shape::Cylinder {
+                radius_m,
+                half_length_m,
+            } => c + half_length_m * local.z.abs() + radius_m * local.x.hypot(local.y),
+        }
+    }
+
     /// Radius of the smallest origin-centred sphere that contains the shape.
     pub fn bounding_radius_m(&self) -> f64 {
         match *self {
@@ -416,6 +439,75 @@ impl Aabb {
     }
 }
 
+/// An oriented box: a centre, an orientation and half extents (world frame). Used as a
+/// conservative stand-in for a placed shape (its local bounding box) in overlap tests, e.g.
+/// when sampling object placements; exact for boxes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obb {
+    /// Centre.
+    pub center: Point3<f64>,
+    /// Orientation (columns are the box axes in the world).
+    pub axes: nalgebra::Matrix3<f64>,
+    /// Half extents along the box axes, metres.
+    pub half_extents_m: Vector3<f64>,
+}
+
+impl Obb {
+    /// The oriented bounding box of `shape` placed at `pose` (its local AABB, moved).
+    pub fn of_shape(shape: &Shape, pose: &Isometry3<f64>) -> Self {
+        let bb = shape.local_aabb();
+        let local_center = nalgebra::center(&bb.min, &bb.max);
+        Self {
+            center: pose * local_center,
+            axes: *pose.rotation.to_rotation_matrix().matrix(),
+            half_extents_m: (bb.max - bb.min) * 0.5,
+        }
+    }
+
+    /// Whether the two boxes come closer than `margin_m` along every separating axis of the
+    /// separating-axis theorem (15 axes). With `margin_m = 0` this is the exact overlap test
+    /// for boxes (touching counts as overlap); a positive margin also rejects boxes that are
+    /// apart by less than about the margin.
+    pub fn intersects(&self, other: &Obb, margin_m: f64) -> bool {
+        let a = &self.axes;
+        let b = &other.axes;
+        let ha = &self.half_extents_m;
+        let hb = &other.half_extents_m;
+        // Rotation of b in a's frame and the centre offset in a's frame.
+        let r = a.transpose() * b;
+        let t = a.transpose() * (other.center - self.center);
+        let abs_r = r.abs().add_scalar(1e-12);
+        for i in 0..3 {
+            let rb = hb.x * abs_r[(i, 0)] + hb.y * abs_r[(i, 1)] + hb.z * abs_r[(i, 2)];
+            if t[i].abs() > ha[i] + rb + margin_m {
+                return false;
+            }
+        }
+        for j in 0..3 {
+            let ra = ha.x * abs_r[(0, j)] + ha.y * abs_r[(1, j)] + ha.z * abs_r[(2, j)];
+            let tj = t.x * r[(0, j)] + t.y * r[(1, j)] + t.z * r[(2, j)];
+            if tj.abs() > ra + hb[j] + margin_m {
+                return false;
+            }
+        }
+        for i in 0..3 {
+            let (i1, i2) = ((i + 1) % 3, (i + 2) % 3);
+            for j in 0..3 {
+                let (j1, j2) = ((j + 1) % 3, (j + 2) % 3);
+                // Axis a_i × b_j (not normalised: its length is sqrt(1 − r_ij²)).
+                let ra = ha[i1] * abs_r[(i2, j)] + ha[i2] * abs_r[(i1, j)];
+                let rb = hb[j1] * abs_r[(i, j2)] + hb[j2] * abs_r[(i, j1)];
+                let tl = (t[i2] * r[(i1, j)] - t[i1] * r[(i2, j)]).abs();
+                let len = (1.0 - r[(i, j)] * r[(i, j)]).max(0.0).sqrt();
+                if tl > ra + rb + margin_m * len {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -436,6 +528,139 @@ mod tests {
                 half_length_m: 0.06,
             },
         ]
+    }
+
+    #[test]
+    fn max_along_is_the_support_value() {
+        // The support value bounds every inside point and is reached by surface points:
+        // compare with the largest projection of many points on or inside the shape.
+        let pose = pose_from_xyz_rpy([0.1, -0.2, 0.3], [0.4, -0.7, 1.1]);
+        let dirs = [
+            Vector3::new(0.0, 0.0, -1.0),
+            Vector3::new(0.3, -0.5, 0.8),
+            Vector3::new(-2.0, 1.0, 0.5),
+        ];
+        for s in shapes() {
+            let cloud: Vec<Point3<f64>> = points(200_000, 0.2)
+                .into_iter()
+                .filter(|p| s.signed_distance(p) <= 0.0)
+                .map(|p| pose * p)
+                .collect();
+            assert!(cloud.len() > 1000, "{}", s.kind_name());
+            for d in &dirs {
+                let best = cloud
+                    .iter()
+                    .map(|p| p.coords.dot(d))
+                    .fold(f64::MIN, f64::max);
+                let support = s.max_along(&pose, d);
+                assert!(best <= support + 1e-12, "{} {d:?}", s.kind_name());
+                assert!(
+                    support - best < 0.03 * d.norm(),
+                    "{} {d:?}: {support} vs {best}",
+                    s.kind_name()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn obb_overlap_agrees_with_point_sampling() {
+        // Random box pairs: when the test says "apart", no point of one box lies in the other;
+        // when it says "overlap" at margin 0, a dense sample finds a shared point in most cases
+        // (SAT is exact for boxes; sampling can miss thin overlaps, so only count those).
+        let pts = points(20_000, 1.0);
+        let mut seen_overlap = 0;
+        let mut confirmed = 0;
+        for k in 0..300 {
+            let p = &pts[k * 13 % pts.len()];
+            let q = &pts[(k * 29 + 7) % pts.len()];
+            let ha = Vector3::new(
+                0.05 + 0.05 * p.x.abs(),
+                0.03 + 0.04 * p.y.abs(),
+                0.02 + 0.06 * p.z.abs(),
+            );
+            let hb = Vector3::new(
+                0.04 + 0.05 * q.z.abs(),
+                0.05 + 0.03 * q.x.abs(),
+                0.03 + 0.05 * q.y.abs(),
+            );
+            let pa = pose_from_xyz_rpy([0.0; 3], [p.x * 3.0, p.y * 3.0, p.z * 3.0]);
+            let pb = pose_from_xyz_rpy(
+                [0.2 * q.x, 0.2 * q.y, 0.2 * q.z],
+                [q.y * 3.0, q.z * 3.0, q.x * 3.0],
+            );
+            let a = Shape::Cuboid { half_extents_m: ha };
+            let b = Shape::Cuboid { half_extents_m: hb };
+            let oa = Obb::of_shape(&a, &pa);
+            let ob = Obb::of_shape(&b, &pb);
+            assert_eq!(
+                oa.intersects(&ob, 0.0),
+                ob.intersects(&oa, 0.0),
+                "symmetric"
+            );
+            // Points of a inside b?
+            let shared = pts.iter().any(|u| {
+                let local = Point3::from(u.coords.component_mul(&ha));
+                let w = pa * local;
+                b.signed_distance(&(pb.inverse() * w)) < 0.0
+            });
+            if oa.intersects(&ob, 0.0) {
+                seen_overlap += 1;
+                confirmed += usize::from(shared);
+            } else {
+                assert!(
+                    !shared,
+                    "pair {k}: SAT says apart but a point of a lies in b"
+                );
+            }
+            // A margin only ever adds overlaps.
+            assert!(!oa.intersects(&ob, 0.0) || oa.intersects(&ob, 0.01));
+        }
+        assert!(
+            seen_overlap > 30 && seen_overlap < 270,
+            "{seen_overlap} overlaps: vary the cases"
+        );
+        assert!(
+            confirmed * 10 >= seen_overlap * 8,
+            "{confirmed}/{seen_overlap} confirmed"
+        );
+        // Hand cases: two unit cubes 2.001 apart along x are apart; rotated 45° about z, the
+        // second reaches sqrt(2) towards the first, so at 2.3 they overlap.
+        let cube = Shape::Cuboid {
+            half_extents_m: Vector3::repeat(1.0),
+        };
+        let o0 = Obb::of_shape(&cube, &Isometry3::identity());
+        let apart = Obb::of_shape(&cube, &pose_from_xyz_rpy([2.001, 0.0, 0.0], [0.0; 3]));
+        assert!(!o0.intersects(&apart, 0.0));
+        assert!(o0.intersects(&apart, 0.002));
+        let turned = Obb::of_shape(
+            &cube,
+            &pose_from_xyz_rpy([2.3, 0.0, 0.0], [0.0, 0.0, std::f64::consts::FRAC_PI_4]),
+        );
+        assert!(o0.intersects(&turned, 0.0));
+        let turned_far = Obb::of_shape(
+            &cube,
+            &pose_from_xyz_rpy([2.42, 0.0, 0.0], [0.0, 0.0, std::f64::consts::FRAC_PI_4]),
+        );
+        assert!(!o0.intersects(&turned_far, 0.0));
+        // Edge-to-edge: both rotated 45° about different axes (only a cross axis separates).
+        let e1 = Obb::of_shape(
+            &cube,
+            &pose_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_4, 0.0, 0.0]),
+        );
+        let e2 = Obb::of_shape(
+            &cube,
+            &pose_from_xyz_rpy([0.0, 2.0, 2.0], [0.0, std::f64::consts::FRAC_PI_4, 0.0]),
+        );
+        let shared = pts.iter().any(|u| {
+            let w = pose_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_4, 0.0, 0.0]) * *u;
+            cube.signed_distance(
+                &(pose_from_xyz_rpy([0.0, 2.0, 2.0], [0.0, std::f64::consts::FRAC_PI_4, 0.0])
+                    .inverse()
+                    * w),
+            ) < 0.0
+        });
+        assert_eq!(e1.intersects(&e2, 0.0), shared);
     }
 
     /// Deterministic pseudo-random points in a cube (splitmix64), so the test needs no RNG.
