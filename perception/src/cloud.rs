@@ -337,6 +337,148 @@ fn find<'a>(layout: &'a CloudLayout, name: &str) -> Option<&'a PointField> {
     layout.fields.iter().find(|f| f.name == name)
 }
 
+/// A validated buffer layout, ready to decode points.
+#[derive(Clone, Copy)]
+pub(crate) struct Decoder {
+    xyz: [FieldReader; 3],
+    color: ColorSource,
+    width: usize,
+    height: usize,
+    step: usize,
+    row_step: usize,
+    /// Little-endian FLOAT32 coordinates and packed or no colour: no per-field dispatch.
+    fast: bool,
+}
+
+impl Decoder {
+    /// Validates `layout` against `data` (see [`parse_pointcloud2`] for the errors).
+    pub(crate) fn new(layout: &CloudLayout, data: &[u8]) -> Result<Self, PerceptionError> {
+        let (w, h) = (layout.width as usize, layout.height as usize);
+        if w * h == 0 {
+            return Err(PerceptionError::EmptyCloud);
+        }
+        if layout.point_step == 0 {
+            return Err(PerceptionError::BadLayout {
+                reason: "point_step is 0".into(),
+            });
+        }
+        let step = layout.point_step as usize;
+        let row_step = layout.row_step as usize;
+        if row_step < w * step {
+            return Err(PerceptionError::BadLayout {
+                reason: format!("row_step {row_step} < width {w} × point_step {step}"),
+            });
+        }
+        if data.len() != row_step * h {
+            return Err(PerceptionError::BadLayout {
+                reason: format!(
+                    "data has {} bytes, row_step {row_step} × height {h} = {} expected",
+                    data.len(),
+                    row_step * h
+                ),
+            });
+        }
+        let mut xyz = Vec::with_capacity(3);
+        for name in ["x", "y", "z"] {
+            let f = find(layout, name)
+                .ok_or_else(|| PerceptionError::MissingField { field: name.into() })?;
+            xyz.push(reader(layout, f)?);
+        }
+        let xyz = [xyz[0], xyz[1], xyz[2]];
+        let color = if let Some(f) = find(layout, "rgb").or_else(|| find(layout, "rgba")) {
+            let r = reader(layout, f)?;
+            if r.datatype.size_bytes() != 4 {
+                return Err(PerceptionError::BadLayout {
+                    reason: format!("packed colour field {:?} must be 4 bytes wide", f.name),
+                });
+            }
+            ColorSource::Packed(r)
+        } else if let (Some(fr), Some(fg), Some(fb)) =
+            (find(layout, "r"), find(layout, "g"), find(layout, "b"))
+        {
+            let rs = [
+                reader(layout, fr)?,
+                reader(layout, fg)?,
+                reader(layout, fb)?,
+            ];
+            let scale = match rs[0].datatype {
+                Datatype::Float32 | Datatype::Float64 => 255.0,
+                _ => 1.0,
+            };
+            ColorSource::Separate(rs, scale)
+        } else {
+            ColorSource::None
+        };
+        let fast = !layout.is_bigendian
+            && xyz.iter().all(|r| r.datatype == Datatype::Float32)
+            && !matches!(color, ColorSource::Separate(..));
+        Ok(Self {
+            xyz,
+            color,
+            width: w,
+            height: h,
+            step,
+            row_step,
+            fast,
+        })
+    }
+
+    /// Whether the buffer has colour.
+    pub(crate) fn has_color(&self) -> bool {
+        !matches!(self.color, ColorSource::None)
+    }
+
+    /// Number of points.
+    pub(crate) fn len(&self) -> usize {
+        self.width * self.height
+    }
+
+    /// Calls `f(x, y, z, rgb)` for every point in row order (NaNs included).
+    #[inline]
+    pub(crate) fn for_each(&self, data: &[u8], mut f: impl FnMut(f32, f32, f32, [u8; 3])) {
+        let (w, step, row_step) = (self.width, self.step, self.row_step);
+        if self.fast {
+            let [ox, oy, oz] = self.xyz.map(|r| r.offset);
+            let oc = match self.color {
+                ColorSource::Packed(c) => Some(c.offset),
+                _ => None,
+            };
+            let rd = |p: &[u8], o: usize| [p[o], p[o + 1], p[o + 2], p[o + 3]];
+            for row in 0..self.height {
+                let row_data = &data[row * row_step..row * row_step + w * step];
+                for point in row_data.chunks_exact(step) {
+                    let x = f32::from_le_bytes(rd(point, ox));
+                    let y = f32::from_le_bytes(rd(point, oy));
+                    let z = f32::from_le_bytes(rd(point, oz));
+                    let v = oc.map_or(0, |o| u32::from_le_bytes(rd(point, o)));
+                    f(x, y, z, [(v >> 16) as u8, (v >> 8) as u8, v as u8]);
+                }
+            }
+            return;
+        }
+        let [rx, ry, rz] = self.xyz;
+        for row in 0..self.height {
+            let row_data = &data[row * row_step..row * row_step + w * step];
+            for point in row_data.chunks_exact(step) {
+                let rgb = match self.color {
+                    ColorSource::None => [0, 0, 0],
+                    ColorSource::Packed(c) => {
+                        let v = c.bits32(point);
+                        [(v >> 16) as u8, (v >> 8) as u8, v as u8]
+                    }
+                    ColorSource::Separate(cs, scale) => {
+                        let ch = |r: &FieldReader| {
+                            (r.f64(point) * scale).round().clamp(0.0, 255.0) as u8
+                        };
+                        [ch(&cs[0]), ch(&cs[1]), ch(&cs[2])]
+                    }
+                };
+                f(rx.f32(point), ry.f32(point), rz.f32(point), rgb);
+            }
+        }
+    }
+}
+
 /// Parses a `PointCloud2`-style buffer into a [`Cloud`].
 ///
 /// The result keeps the organisation (`width × height` points, NaNs where depth is missing).
@@ -344,68 +486,13 @@ fn find<'a>(layout: &'a CloudLayout, name: &str) -> Option<&'a PointField> {
 /// # Errors
 /// - [`PerceptionError::EmptyCloud`] for `width × height == 0`,
 /// - [`PerceptionError::BadLayout`] for a field that does not fit in `point_step`, an unknown
-///   datatype, `row_step < width × point_step`, or `data.len() != row_step × height`,
+///   datatype, a packed colour field that is not 4 bytes wide, `point_step == 0`,
+///   `row_step < width × point_step`, or `data.len() != row_step × height`,
 /// - [`PerceptionError::MissingField`] when `x`, `y` or `z` is not described,
 /// - [`PerceptionError::AllNan`] when no point has finite coordinates.
 pub fn parse_pointcloud2(layout: &CloudLayout, data: &[u8]) -> Result<Cloud, PerceptionError> {
-    let (w, h) = (layout.width as usize, layout.height as usize);
-    let n = w * h;
-    if n == 0 {
-        return Err(PerceptionError::EmptyCloud);
-    }
-    if layout.point_step == 0 {
-        return Err(PerceptionError::BadLayout {
-            reason: "point_step is 0".into(),
-        });
-    }
-    let step = layout.point_step as usize;
-    let row_step = layout.row_step as usize;
-    if row_step < w * step {
-        return Err(PerceptionError::BadLayout {
-            reason: format!("row_step {row_step} < width {w} × point_step {step}"),
-        });
-    }
-    if data.len() != row_step * h {
-        return Err(PerceptionError::BadLayout {
-            reason: format!(
-                "data has {} bytes, row_step {row_step} × height {h} = {} expected",
-                data.len(),
-                row_step * h
-            ),
-        });
-    }
-    let mut xyz = Vec::with_capacity(3);
-    for name in ["x", "y", "z"] {
-        let f = find(layout, name)
-            .ok_or_else(|| PerceptionError::MissingField { field: name.into() })?;
-        xyz.push(reader(layout, f)?);
-    }
-    let (rx, ry, rz) = (xyz[0], xyz[1], xyz[2]);
-    let color = if let Some(f) = find(layout, "rgb").or_else(|| find(layout, "rgba")) {
-        let r = reader(layout, f)?;
-        if r.datatype.size_bytes() != 4 {
-            return Err(PerceptionError::BadLayout {
-                reason: format!("packed colour field {:?} must be 4 bytes wide", f.name),
-            });
-        }
-        ColorSource::Packed(r)
-    } else if let (Some(fr), Some(fg), Some(fb)) =
-        (find(layout, "r"), find(layout, "g"), find(layout, "b"))
-    {
-        let rs = [
-            reader(layout, fr)?,
-            reader(layout, fg)?,
-            reader(layout, fb)?,
-        ];
-        let scale = match rs[0].datatype {
-            Datatype::Float32 | Datatype::Float64 => 255.0,
-            _ => 1.0,
-        };
-        ColorSource::Separate(rs, scale)
-    } else {
-        ColorSource::None
-    };
-
+    let dec = Decoder::new(layout, data)?;
+    let n = dec.len();
     let mut cloud = Cloud {
         x: Vec::with_capacity(n),
         y: Vec::with_capacity(n),
@@ -413,36 +500,20 @@ pub fn parse_pointcloud2(layout: &CloudLayout, data: &[u8]) -> Result<Cloud, Per
         r: Vec::with_capacity(n),
         g: Vec::with_capacity(n),
         b: Vec::with_capacity(n),
-        width: w,
-        height: h,
-        has_color: !matches!(color, ColorSource::None),
+        width: dec.width,
+        height: dec.height,
+        has_color: dec.has_color(),
     };
     let mut finite = 0usize;
-    for row in 0..h {
-        let row_data = &data[row * row_step..row * row_step + w * step];
-        for point in row_data.chunks_exact(step) {
-            let (x, y, z) = (rx.f32(point), ry.f32(point), rz.f32(point));
-            finite += usize::from(x.is_finite() && y.is_finite() && z.is_finite());
-            cloud.x.push(x);
-            cloud.y.push(y);
-            cloud.z.push(z);
-            let rgb = match color {
-                ColorSource::None => [0, 0, 0],
-                ColorSource::Packed(c) => {
-                    let v = c.bits32(point);
-                    [(v >> 16) as u8, (v >> 8) as u8, v as u8]
-                }
-                ColorSource::Separate(cs, scale) => {
-                    let ch =
-                        |r: &FieldReader| (r.f64(point) * scale).round().clamp(0.0, 255.0) as u8;
-                    [ch(&cs[0]), ch(&cs[1]), ch(&cs[2])]
-                }
-            };
-            cloud.r.push(rgb[0]);
-            cloud.g.push(rgb[1]);
-            cloud.b.push(rgb[2]);
-        }
-    }
+    dec.for_each(data, |x, y, z, rgb| {
+        finite += usize::from(x.is_finite() && y.is_finite() && z.is_finite());
+        cloud.x.push(x);
+        cloud.y.push(y);
+        cloud.z.push(z);
+        cloud.r.push(rgb[0]);
+        cloud.g.push(rgb[1]);
+        cloud.b.push(rgb[2]);
+    });
     if finite == 0 {
         return Err(PerceptionError::AllNan { points: n });
     }

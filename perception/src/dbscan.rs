@@ -69,7 +69,8 @@ pub fn dbscan(cloud: &Cloud, params: &DbscanParams) -> Result<Clustering, Percep
         ]
     };
 
-    // Sort the finite points by cell key; a cell is then a contiguous run.
+    // Sort the finite points by cell key; a cell is then a contiguous run. Everything below
+    // works on sorted positions (cache-friendly) and maps back at the end.
     let mut order: Vec<(u64, u32)> = (0..n)
         .filter(|&i| cloud.is_finite(i))
         .map(|i| {
@@ -78,64 +79,89 @@ pub fn dbscan(cloud: &Cloud, params: &DbscanParams) -> Result<Clustering, Percep
         })
         .collect();
     order.sort_unstable();
-    let mut cells: crate::util::IntMap<u64, (u32, u32)> = crate::util::IntMap::default();
-    let mut start = 0;
-    while start < order.len() {
-        let key = order[start].0;
-        let mut end = start + 1;
-        while end < order.len() && order[end].0 == key {
-            end += 1;
-        }
-        cells.insert(key, (start as u32, end as u32));
-        start = end;
-    }
+    let m = order.len();
+    let pts: Vec<[f32; 3]> = order
+        .iter()
+        .map(|&(_, i)| cloud.point(i as usize))
+        .collect();
     let chroma: Vec<Option<[f32; 2]>> =
         if params.max_chromaticity_distance.is_some() && cloud.has_color {
-            (0..n).map(|i| chromaticity(cloud.color(i))).collect()
+            order
+                .iter()
+                .map(|&(_, i)| chromaticity(cloud.color(i as usize)))
+                .collect()
         } else {
-            vec![None; n]
+            vec![None; m]
         };
+    // Cells: (start, end) in sorted order, and each point's cell.
+    let mut cells: Vec<(u32, u32)> = Vec::new();
+    let mut cell_of = vec![0u32; m];
+    let mut index: crate::util::IntMap<u64, u32> = crate::util::IntMap::default();
+    let mut start = 0;
+    while start < m {
+        let key = order[start].0;
+        let mut end = start + 1;
+        while end < m && order[end].0 == key {
+            end += 1;
+        }
+        index.insert(key, cells.len() as u32);
+        cell_of[start..end].fill(cells.len() as u32);
+        cells.push((start as u32, end as u32));
+        start = end;
+    }
+    // Occupied neighbour cells of each cell (27 lookups per cell, not per point).
+    let mut nb_cells: Vec<u32> = Vec::with_capacity(cells.len() * 9);
+    let mut nb_start: Vec<u32> = Vec::with_capacity(cells.len() + 1);
+    for &(s0, _) in &cells {
+        nb_start.push(nb_cells.len() as u32);
+        let c = cell(pts[s0 as usize]);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(&k) = index.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
+                        nb_cells.push(k);
+                    }
+                }
+            }
+        }
+    }
+    nb_start.push(nb_cells.len() as u32);
+
     let max_c2 = params
         .max_chromaticity_distance
         .map(|d| d * d)
         .unwrap_or(f32::INFINITY);
-    let compatible = |a: usize, b: usize| match (chroma[a], chroma[b]) {
-        (Some(x), Some(y)) => {
-            let (d0, d1) = (x[0] - y[0], x[1] - y[1]);
-            d0 * d0 + d1 * d1 <= max_c2
-        }
-        _ => true,
-    };
     let neighbours = |i: usize, out: &mut Vec<u32>| {
         out.clear();
-        let p = cloud.point(i);
-        let c = cell(p);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(&(s, e)) = cells.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
-                        for &(_, j) in &order[s as usize..e as usize] {
-                            let q = cloud.point(j as usize);
-                            let (ex, ey, ez) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-                            if ex * ex + ey * ey + ez * ez <= eps2 && compatible(i, j as usize) {
-                                out.push(j);
-                            }
-                        }
+        let p = pts[i];
+        let ci = cell_of[i] as usize;
+        let ch = chroma[i];
+        for &k in &nb_cells[nb_start[ci] as usize..nb_start[ci + 1] as usize] {
+            let (s0, e0) = cells[k as usize];
+            for j in s0..e0 {
+                let q = pts[j as usize];
+                let (ex, ey, ez) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+                if ex * ex + ey * ey + ez * ez > eps2 {
+                    continue;
+                }
+                if let (Some(x), Some(y)) = (ch, chroma[j as usize]) {
+                    let (d0, d1) = (x[0] - y[0], x[1] - y[1]);
+                    if d0 * d0 + d1 * d1 > max_c2 {
+                        continue;
                     }
                 }
+                out.push(j);
             }
         }
     };
 
     const UNVISITED: u32 = u32::MAX;
     const NOISE: u32 = u32::MAX - 1;
-    let mut label = vec![UNVISITED; n];
+    let mut label = vec![UNVISITED; m];
     let mut n_clusters = 0u32;
     let mut nb = Vec::new();
-    let mut nb2 = Vec::new();
     let mut queue = Vec::new();
-    for &(_, i) in &order {
-        let i = i as usize;
+    for i in 0..m {
         if label[i] != UNVISITED {
             continue;
         }
@@ -148,31 +174,39 @@ pub fn dbscan(cloud: &Cloud, params: &DbscanParams) -> Result<Clustering, Percep
         n_clusters += 1;
         label[i] = id;
         queue.clear();
-        queue.extend(nb.iter().copied());
+        for &j in &nb {
+            let l = &mut label[j as usize];
+            if *l == NOISE {
+                *l = id; // border point
+            } else if *l == UNVISITED {
+                *l = id;
+                queue.push(j);
+            }
+        }
         while let Some(j) = queue.pop() {
-            let j = j as usize;
-            if label[j] == NOISE {
-                label[j] = id; // border point
+            neighbours(j as usize, &mut nb);
+            if nb.len() < params.min_points {
+                continue; // border point: keeps its label, does not expand
             }
-            if label[j] != UNVISITED {
-                continue;
-            }
-            label[j] = id;
-            neighbours(j, &mut nb2);
-            if nb2.len() >= params.min_points {
-                queue.extend(
-                    nb2.iter()
-                        .copied()
-                        .filter(|&k| label[k as usize] == UNVISITED || label[k as usize] == NOISE),
-                );
+            for &k in &nb {
+                let l = &mut label[k as usize];
+                if *l == NOISE {
+                    *l = id;
+                } else if *l == UNVISITED {
+                    *l = id;
+                    queue.push(k);
+                }
             }
         }
     }
     let mut clusters: Vec<Vec<usize>> = vec![Vec::new(); n_clusters as usize];
-    for (i, &l) in label.iter().enumerate() {
+    for (s, &l) in label.iter().enumerate() {
         if l < NOISE {
-            clusters[l as usize].push(i);
+            clusters[l as usize].push(order[s].1 as usize);
         }
+    }
+    for c in &mut clusters {
+        c.sort_unstable();
     }
     clusters.retain(|c| c.len() >= params.min_cluster_size.max(1));
     clusters.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));

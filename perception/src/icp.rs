@@ -40,7 +40,8 @@ pub struct IcpParams {
     /// Source points within this distance of the target count as inliers for `fitness` and
     /// `inlier_rmse_m`, metres.
     pub inlier_distance_m: f64,
-    /// Use at most this many source points per iteration (a regular stride); 0 = all.
+    /// Use at most this many source points (a regular stride), for the iterations and for
+    /// `fitness`; 0 = all.
     pub max_source_points: usize,
 }
 
@@ -88,7 +89,7 @@ impl IcpTarget {
 pub struct IcpResult {
     /// Target-from-source transform.
     pub transform: Isometry3<f64>,
-    /// Fraction of (finite) source points within `inlier_distance_m` of the target.
+    /// Fraction of the (finite, strided) source points within `inlier_distance_m` of the target.
     pub fitness: f64,
     /// RMS distance of those inliers, metres.
     pub inlier_rmse_m: f64,
@@ -139,6 +140,8 @@ pub fn icp(
     } else {
         1
     };
+    // The (strided) points every iteration and the final score use.
+    let sample: Vec<Vector3<f64>> = src.iter().step_by(stride).copied().collect();
     let mut t = *init;
     let mut max_d = params.max_correspondence_distance_m;
     let mut converged = false;
@@ -151,7 +154,7 @@ pub fn icp(
         pairs.clear();
         let mut sq = 0.0;
         let md2 = (max_d * max_d) as f32;
-        for p in src.iter().step_by(stride) {
+        for p in &sample {
             let pt = t * nalgebra::Point3::from(*p);
             let q32 = [pt.x as f32, pt.y as f32, pt.z as f32];
             if let Some((j, d2)) = target.tree.nearest_within(q32, md2) {
@@ -195,8 +198,13 @@ pub fn icp(
             break;
         }
     }
-    let (fitness, inlier_rmse_m) =
-        score(&src, target, &t, params.inlier_distance_m, viewpoint_source);
+    let (fitness, inlier_rmse_m) = score(
+        &sample,
+        target,
+        &t,
+        params.inlier_distance_m,
+        viewpoint_source,
+    );
     Ok(IcpResult {
         transform: t,
         fitness,

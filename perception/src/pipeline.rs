@@ -1,4 +1,4 @@
-//! The whole pipeline: crop → RANSAC table plane → plane and workspace removal → voxel grid →
+//! The whole pipeline: decode + crop → RANSAC table plane → plane and workspace removal → voxel grid →
 //! DBSCAN → colour statistics → gated association (colour, size, then ICP fit; Hungarian) →
 //! pose per object, with per-stage timings.
 //!
@@ -10,14 +10,14 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::cloud::{parse_pointcloud2, CloudLayout};
+use crate::cloud::CloudLayout;
 use crate::color::ColorStats;
 use crate::dbscan::{dbscan, DbscanParams};
 use crate::model::ObjectModel;
 use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
 use crate::pose::{estimate_pose, PoseEstimate, PoseParams, PreparedModel};
 use crate::voxel::voxel_downsample;
-use crate::workspace::{crop_to_world, Workspace};
+use crate::workspace::{crop_pointcloud2_to_world, crop_to_world, Workspace};
 use crate::{Cloud, PerceptionError};
 
 /// What is known about the table in advance.
@@ -135,10 +135,9 @@ pub struct ClusterInfo {
 /// Milliseconds spent in each stage.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct StageTimings {
-    /// Parsing the PointCloud2 buffer (0 when the cloud was given parsed).
-    pub parse_ms: f64,
-    /// Transform to world and workspace crop.
-    pub crop_ms: f64,
+    /// Input: decoding the PointCloud2 buffer (when given one), transforming to the world frame
+    /// and cropping to the workspace, in one fused pass.
+    pub input_ms: f64,
     /// RANSAC plane fit and refinement.
     pub plane_ms: f64,
     /// Plane removal.
@@ -155,9 +154,28 @@ pub struct StageTimings {
     pub total_ms: f64,
 }
 
+/// How many points each stage kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct StageCounts {
+    /// Input points (including NaN).
+    pub input: usize,
+    /// Inside the workspace box.
+    pub cropped: usize,
+    /// Above the table plane.
+    pub above_table: usize,
+    /// After the voxel grid.
+    pub voxels: usize,
+    /// Clusters found.
+    pub clusters: usize,
+    /// (Cluster, model) pairs that passed the colour and size gates (ICP runs).
+    pub candidate_pairs: usize,
+}
+
 /// The pipeline's output.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Estimate {
+    /// Point counts per stage.
+    pub counts: StageCounts,
     /// One entry per model, in the order of the models given to [`Pipeline::new`].
     pub objects: Vec<ObjectEstimate>,
     /// All clusters, largest first.
@@ -194,10 +212,24 @@ impl Pipeline {
         &self.models
     }
 
-    /// Parses a PointCloud2 buffer and runs [`Pipeline::estimate`]; `parse_ms` is filled in.
+    /// The workspace box over `table`.
+    pub fn workspace(&self, table: &TablePrior) -> Workspace {
+        let p = &self.params;
+        Workspace::above_table(
+            table.center_xy_m,
+            table.size_xy_m,
+            table.top_z_m,
+            p.workspace_below_m,
+            p.workspace_above_m,
+            p.workspace_edge_margin_m,
+        )
+    }
+
+    /// Runs the pipeline on a PointCloud2-style buffer (camera frame). Decoding, transform and
+    /// crop are fused ([`crop_pointcloud2_to_world`]); `input_ms` covers all three.
     ///
     /// # Errors
-    /// As [`parse_pointcloud2`] and [`Pipeline::estimate`].
+    /// As [`crate::cloud::parse_pointcloud2`] and [`Pipeline::estimate`].
     pub fn estimate_pointcloud2(
         &self,
         layout: &CloudLayout,
@@ -205,13 +237,11 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
-        let t0 = Instant::now();
-        let cloud = parse_pointcloud2(layout, data)?;
-        let parse_ms = ms(t0);
-        let mut e = self.estimate(&cloud, world_from_camera, table)?;
-        e.timings.parse_ms = parse_ms;
-        e.timings.total_ms += parse_ms;
-        Ok(e)
+        let start = Instant::now();
+        let world =
+            crop_pointcloud2_to_world(layout, data, world_from_camera, &self.workspace(table))?;
+        let input = layout.width as usize * layout.height as usize;
+        self.estimate_world(world, input, world_from_camera, table, start)
     }
 
     /// Estimates every model's pose from a camera-frame cloud.
@@ -225,21 +255,24 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
-        let p = &self.params;
         let start = Instant::now();
-        let mut tm = StageTimings::default();
+        let world = crop_to_world(cloud, world_from_camera, &self.workspace(table))?;
+        self.estimate_world(world, cloud.len(), world_from_camera, table, start)
+    }
 
-        let t = Instant::now();
-        let ws = Workspace::above_table(
-            table.center_xy_m,
-            table.size_xy_m,
-            table.top_z_m,
-            p.workspace_below_m,
-            p.workspace_above_m,
-            p.workspace_edge_margin_m,
-        );
-        let world = crop_to_world(cloud, world_from_camera, &ws)?;
-        tm.crop_ms = ms(t);
+    fn estimate_world(
+        &self,
+        world: Cloud,
+        input_points: usize,
+        world_from_camera: &Isometry3<f64>,
+        table: &TablePrior,
+        start: Instant,
+    ) -> Result<Estimate, PerceptionError> {
+        let p = &self.params;
+        let mut tm = StageTimings {
+            input_ms: ms(start),
+            ..StageTimings::default()
+        };
 
         let t = Instant::now();
         let mut plane_params = p.plane;
@@ -399,7 +432,16 @@ impl Pipeline {
         }
         tm.pose_ms = ms(t);
         tm.total_ms = ms(start);
+        let counts = StageCounts {
+            input: input_points,
+            cropped: world.len(),
+            above_table: above.len(),
+            voxels: objects_cloud.len(),
+            clusters: clusters.len(),
+            candidate_pairs: gated.len(),
+        };
         Ok(Estimate {
+            counts,
             objects,
             clusters,
             plane,

@@ -84,6 +84,9 @@ pub struct PoseParams {
     pub fine: IcpParams,
     /// How many of the best coarse hypotheses get the fine ICP.
     pub refine_top: usize,
+    /// … among those whose coarse score is within this margin of the best (score: fitness
+    /// discounted by RMSE, 0–1).
+    pub refine_margin: f64,
     /// The initial centre is pushed away from the camera by this fraction of the model's
     /// horizontal radius (the visible points' centroid is biased toward the camera).
     pub center_bias_fraction: f64,
@@ -98,7 +101,7 @@ impl Default for PoseParams {
     fn default() -> Self {
         Self {
             upright: true,
-            yaw_hypotheses: 8,
+            yaw_hypotheses: 4,
             coarse: IcpParams {
                 method: IcpMethod::PointToPlane,
                 max_iterations: 8,
@@ -109,13 +112,14 @@ impl Default for PoseParams {
             },
             fine: IcpParams {
                 method: IcpMethod::PointToPlane,
-                max_iterations: 30,
+                max_iterations: 20,
                 max_correspondence_distance_m: 0.012,
                 min_correspondence_distance_m: 0.003,
-                max_source_points: 600,
+                max_source_points: 400,
                 ..IcpParams::default()
             },
             refine_top: 2,
+            refine_margin: 0.1,
             center_bias_fraction: 0.4,
             coverage_distance_m: 0.005,
             hidden_below_height_m: 0.006,
@@ -172,9 +176,11 @@ pub fn initial_hypotheses(
     let ex = align * Vector3::x();
     let ey = align * Vector3::y();
     let fold = model.model.symmetry.z_fold();
+    // At least two hypotheses per symmetry period (a square footprint's principal axis is
+    // arbitrary), one for a spin-symmetric model.
     let k = match fold {
         None => 1,
-        Some(f) => params.yaw_hypotheses.div_ceil(f).max(1),
+        Some(f) => params.yaw_hypotheses.div_ceil(f).max(2),
     };
     let period = TAU / fold.unwrap_or(1) as f64;
     let mut out = Vec::new();
@@ -296,7 +302,12 @@ pub fn estimate_pose(
     }
     coarse.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut best: Option<(f64, crate::icp::IcpResult)> = None;
-    for (_, c) in coarse.iter().take(params.refine_top.max(1)) {
+    let top_score = coarse.first().map_or(0.0, |c| c.0);
+    for (_, c) in coarse
+        .iter()
+        .take(params.refine_top.max(1))
+        .filter(|c| c.0 >= top_score - params.refine_margin)
+    {
         let r = icp(
             cluster,
             &model.target,
