@@ -439,19 +439,19 @@ mod tests {
         let out = render(&scene_with_cube(), &intr, &cam, &DepthNoise::none(), 1);
         assert_eq!(out.cloud.len(), 160 * 120);
         assert!(out.visible_pixels[0] > 50 && out.visible_pixels[0] == out.footprint_pixels[0]);
-        // Every point is on the table top, the cube's top (z = 0.84) or its sides.
+        // Every point is on the table top, the floor, the cube's top (z = 0.84) or its sides.
         for i in 0..out.cloud.len() {
             if !out.cloud.is_finite(i) {
                 continue;
             }
             let p = cam * Point3::from(crate::util::v64(out.cloud.point(i)));
-            let on_table = (p.z - 0.8).abs() < 1e-5;
+            let on_table = (p.z - 0.8).abs() < 1e-5 || p.z.abs() < 1e-5; // or the floor
             let on_cube =
                 p.z > 0.8 - 1e-5 && p.z < 0.84 + 1e-5 && p.x.abs() < 0.03 && p.y.abs() < 0.03;
             assert!(on_table || on_cube, "{p:?}");
             if on_cube && (p.z - 0.84).abs() < 1e-6 {
                 let shade = 0.4 + 0.6 * Vector3::new(0.3, 0.2, 1.0).normalize().z;
-                assert_eq!(out.cloud.color(i)[1], (30.0 * shade).round() as u8);
+                assert_eq!(out.cloud.color(i)[1], (30.0f64 * shade).round() as u8);
             }
         }
     }
@@ -479,8 +479,18 @@ mod tests {
         let nan = (0..out.cloud.len())
             .filter(|&i| !out.cloud.is_finite(i))
             .count();
-        assert!(nan > 0 && nan < out.cloud.len() / 5, "{nan}");
-        // Same seed, same cloud.
-        assert_eq!(out, render(&scene, &intr, &cam, &DepthNoise::default(), 2));
+        // Dropouts plus the sky above the floor's horizon; most pixels stay valid.
+        assert!(nan > 0 && nan < out.cloud.len() / 2, "{nan}");
+        // Same seed, same cloud (bit for bit; NaN != NaN under ==).
+        let again = render(&scene, &intr, &cam, &DepthNoise::default(), 2);
+        let bits = |c: &Cloud| {
+            c.x.iter()
+                .chain(&c.y)
+                .chain(&c.z)
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert!(bits(&out.cloud) == bits(&again.cloud) && out.cloud.r == again.cloud.r);
+        assert_eq!(out.visible_pixels, again.visible_pixels);
     }
 }
