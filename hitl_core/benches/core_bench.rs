@@ -1,5 +1,6 @@
-//! Timing of the hot paths of `hitl_core` on the Panda: forward kinematics, Jacobian, IK and
-//! collision queries. Prints medians (and 90th percentiles); asserts nothing about speed.
+//! Timing of the hot paths of `hitl_core` on the Panda: forward kinematics, Jacobian, IK,
+//! collision queries, and per task: sampling an initial state, evaluating the goals, and a
+//! collision check in the task's scene. Prints medians (and 90th percentiles); asserts nothing about speed.
 //!
 //! Run: `cargo bench -p hitl_core --bench core_bench` (release profile).
 
@@ -275,4 +276,38 @@ fn main() {
             );
         }),
     );
+
+    // Tasks: initial-state sampling, goal evaluation and a collision check in each scene.
+    for (file, text) in hitl_core::task::BUILTIN_TASK_FILES {
+        let t = hitl_core::task::TaskDef::from_toml_str(text, file).unwrap();
+        report(
+            &format!("{}: sample initial state", t.name),
+            time_batches(51, 20, |k| {
+                black_box(t.sample_initial(black_box(k as u64)).unwrap());
+            }),
+        );
+        let state = t.sample_initial_state(0).unwrap();
+        report(
+            &format!("{}: evaluate goals", t.name),
+            time_batches(51, 200, |_| {
+                black_box(t.evaluate(black_box(&state)).unwrap());
+            }),
+        );
+        let mut world = CollisionWorld::new(Arc::new(p.collision.clone()));
+        let ids = t.add_state_to_world(&mut world, &state).unwrap();
+        world
+            .set_allowed_contact(ids[hitl_core::task::TABLE], panda::BASE_LINK, true)
+            .unwrap();
+        let mut s = world.scratch();
+        report(
+            &format!("{}: collision check, random configs", t.name),
+            time_batches(101, 1000, |k| {
+                black_box(
+                    world
+                        .in_collision(black_box(&configs[k % 1024]), 0.0, &mut s)
+                        .unwrap(),
+                );
+            }),
+        );
+    }
 }

@@ -12,8 +12,9 @@
 //! - [`collision`]: the robot as spheres in a world of fixtures, movable objects and a held
 //!   object; boolean and distance queries (see that module for why it does not use parry3d).
 //! - [`panda`]: the Franka Emika Panda description shipped with the crate.
-//! - [`task`]: task definitions as data (one TOML file per task in `tasks/`), validated on
-//!   load: objects, initial regions, goal literals and their success checks.
+//! - [`task`]: the paper's tasks as data (one TOML file per task in `tasks/`), validated on
+//!   load: objects as compounds of primitives with sites and hinged links, initial regions
+//!   (seeded sampling), goal literals (`Attached`, `GoodAttach`) and their success checks.
 
 pub mod chain;
 pub mod collision;
