@@ -120,7 +120,8 @@ def test_colcon_identifies_every_package_as_ament(colcon_ws: Path):
             types[parts[0]] = parts[2].strip("()")
     for name in ros_packages():
         assert name in types, f"colcon did not find package {name}: {res.stdout}"
-        want = "ament_cmake" if name in ROSIDL_PACKAGES else "ament_cargo"
+        # colcon-ros names rosidl/CMake packages "ros.ament_cmake"; colcon-ros-cargo "ament_cargo".
+        want = "ros.ament_cmake" if name in ROSIDL_PACKAGES else "ament_cargo"
         assert types[name] == want, (
             f"colcon identifies {name} as '{types[name]}', want '{want}': an invalid package.xml "
             "silently degrades a package to a plain cargo build"
@@ -130,7 +131,7 @@ def test_colcon_identifies_every_package_as_ament(colcon_ws: Path):
 
 
 def test_colcon_build_installs_nodes_where_ros2_run_looks(colcon_ws: Path):
-    args = ["build", "--base-paths", "src", "--event-handlers", "console_cohesion+"]
+    args = ["build", "--base-paths", "src"]
     if not ros_installed():
         args += ["--packages-skip", *sorted(ROSIDL_PACKAGES)]
     res = colcon(colcon_ws, *args, timeout_s=BUILD_TIMEOUT_S)
