@@ -1,0 +1,1 @@
+//! Symbolic half of the TAMP planner (PDDL + PDDLStream, search, adaptive stream algorithm).
