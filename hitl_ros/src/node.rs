@@ -424,7 +424,9 @@ pub fn init_logging(log: &LogConfig) {
     for (target, level) in &log.logger_levels {
         builder.filter_module(target, level.to_level_filter());
     }
-    builder.target(env_logger::Target::Stderr);
+    builder
+        .target(env_logger::Target::Stderr)
+        .format_timestamp_millis();
     // A second call (tests, or a binary that calls it twice) keeps the first logger.
     let _ = builder.try_init();
 }

@@ -160,6 +160,22 @@ mod tests {
     }
 
     #[test]
+    fn doubles_parse_to_the_nearest_value() {
+        // The default serde_json parser gives 0.9238795325112868 here (1 ulp off).
+        let v = message_value::<Float64MultiArray>(
+            r#"{"data": [0.9238795325112867, 0.1, 1e-300]}"#,
+            "F",
+        )
+        .unwrap();
+        let m: Float64MultiArray = decode(&v, "F").unwrap();
+        assert_eq!(m.data, [0.923_879_532_511_286_7, 0.1, 1e-300]);
+        assert_eq!(
+            serde_json::to_string(&m.data).unwrap(),
+            "[0.9238795325112867,0.1,1e-300]"
+        );
+    }
+
+    #[test]
     fn stamps() {
         let mut v = message_value::<TwistStamped>("{}", "T").unwrap();
         assert!(set_stamp(&mut v, 12, 34));
