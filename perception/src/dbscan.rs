@@ -131,27 +131,32 @@ pub fn dbscan(cloud: &Cloud, params: &DbscanParams) -> Result<Clustering, Percep
         .max_chromaticity_distance
         .map(|d| d * d)
         .unwrap_or(f32::INFINITY);
+    // Chromaticity per point; `free` marks points that match any colour (dark, or no colour
+    // check at all), so the test below is branch-free.
+    let chroma_xy: Vec<[f32; 2]> = chroma.iter().map(|c| c.unwrap_or([0.0; 2])).collect();
+    let free: Vec<bool> = chroma.iter().map(Option::is_none).collect();
     let neighbours = |i: usize, out: &mut Vec<u32>| {
         out.clear();
         let p = pts[i];
         let ci = cell_of[i] as usize;
-        let ch = chroma[i];
+        let (ch, fi) = (chroma_xy[i], free[i]);
         for &k in &nb_cells[nb_start[ci] as usize..nb_start[ci + 1] as usize] {
             let (s0, e0) = cells[k as usize];
+            // Write every candidate, advance only past the accepted ones (no unpredictable
+            // branch per candidate).
+            let mut len = out.len();
+            out.resize(len + (e0 - s0) as usize, 0);
             for j in s0..e0 {
                 let q = pts[j as usize];
                 let (ex, ey, ez) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
-                if ex * ex + ey * ey + ez * ez > eps2 {
-                    continue;
-                }
-                if let (Some(x), Some(y)) = (ch, chroma[j as usize]) {
-                    let (d0, d1) = (x[0] - y[0], x[1] - y[1]);
-                    if d0 * d0 + d1 * d1 > max_c2 {
-                        continue;
-                    }
-                }
-                out.push(j);
+                let c = chroma_xy[j as usize];
+                let (d0, d1) = (ch[0] - c[0], ch[1] - c[1]);
+                let near = ex * ex + ey * ey + ez * ez <= eps2;
+                let same_colour = fi | free[j as usize] | (d0 * d0 + d1 * d1 <= max_c2);
+                out[len] = j;
+                len += usize::from(near & same_colour);
             }
+            out.truncate(len);
         }
     };
 
@@ -249,7 +254,7 @@ mod tests {
         let r = dbscan(
             &c,
             &DbscanParams {
-                eps_m: 0.006,
+                eps_m: 0.008,
                 min_points: 4,
                 min_cluster_size: 10,
                 max_chromaticity_distance: None,
@@ -277,7 +282,7 @@ mod tests {
             [30, 30, 200],
         );
         let mut p = DbscanParams {
-            eps_m: 0.006,
+            eps_m: 0.008,
             min_points: 4,
             min_cluster_size: 10,
             max_chromaticity_distance: None,

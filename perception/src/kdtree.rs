@@ -57,40 +57,58 @@ impl KdTree {
         if self.nodes.is_empty() {
             return None;
         }
-        let mut best = (u32::MAX, max_dist2);
-        self.nearest_rec(0, q, &mut best);
-        (best.0 != u32::MAX).then(|| (self.indices[best.0 as usize] as usize, best.1))
+        let (mut best_k, mut best_d) = (u32::MAX, max_dist2);
+        // Far children still to visit, with a lower bound on their squared distance. The tree
+        // is balanced (median splits over at most 2³² points), so its depth is below 33 and the
+        // stack never overflows.
+        let mut stack = [(0u32, 0f32); 64];
+        let mut sp = 0usize;
+        let mut node = 0usize;
+        loop {
+            match self.nodes[node] {
+                Node::Split { dim, value, right } => {
+                    let diff = q[dim as usize] - value;
+                    let (near, far) = if diff < 0.0 {
+                        (node + 1, right)
+                    } else {
+                        (right as usize, node as u32 + 1)
+                    };
+                    if sp < stack.len() {
+                        stack[sp] = (far, diff * diff);
+                        sp += 1;
+                    }
+                    node = near;
+                    continue;
+                }
+                Node::Leaf { start, end } => {
+                    for k in start..end {
+                        let d = dist2(self.points[k as usize], q);
+                        if d < best_d {
+                            best_k = k;
+                            best_d = d;
+                        }
+                    }
+                }
+            }
+            // Pop the next far child that can still hold a closer point.
+            loop {
+                if sp == 0 {
+                    return (best_k != u32::MAX)
+                        .then(|| (self.indices[best_k as usize] as usize, best_d));
+                }
+                sp -= 1;
+                let (n, bound) = stack[sp];
+                if bound < best_d {
+                    node = n as usize;
+                    break;
+                }
+            }
+        }
     }
 
     /// The nearest point to `q`: `(index, dist²)`; `None` for an empty tree.
     pub fn nearest(&self, q: [f32; 3]) -> Option<(usize, f32)> {
         self.nearest_within(q, f32::INFINITY)
-    }
-
-    fn nearest_rec(&self, node: usize, q: [f32; 3], best: &mut (u32, f32)) {
-        match self.nodes[node] {
-            Node::Leaf { start, end } => {
-                for k in start..end {
-                    let p = self.points[k as usize];
-                    let d = dist2(p, q);
-                    if d < best.1 {
-                        *best = (k, d);
-                    }
-                }
-            }
-            Node::Split { dim, value, right } => {
-                let diff = q[dim as usize] - value;
-                let (near, far) = if diff < 0.0 {
-                    (node + 1, right as usize)
-                } else {
-                    (right as usize, node + 1)
-                };
-                self.nearest_rec(near, q, best);
-                if diff * diff < best.1 {
-                    self.nearest_rec(far, q, best);
-                }
-            }
-        }
     }
 
     /// Appends to `out` the indices of all points within `radius_m` of `q`.

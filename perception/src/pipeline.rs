@@ -15,7 +15,7 @@ use crate::color::ColorStats;
 use crate::dbscan::{dbscan, DbscanParams};
 use crate::model::ObjectModel;
 use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
-use crate::pose::{estimate_pose, PoseEstimate, PoseParams, PreparedModel};
+use crate::pose::{coarse_fit, refine_pose, CoarseFit, PoseEstimate, PoseParams, PreparedModel};
 use crate::voxel::voxel_downsample;
 use crate::workspace::{crop_pointcloud2_to_world, crop_to_world, Workspace};
 use crate::{Cloud, PerceptionError};
@@ -56,6 +56,9 @@ pub struct PipelineParams {
     pub color_gate: f64,
     /// A cluster may extend at most this factor times the model's radius from its centroid.
     pub max_extent_ratio: f64,
+    /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair by more
+    /// than this (scores 0–1) gets no fine ICP and cannot be assigned.
+    pub association_coarse_margin: f64,
     /// Pose estimation.
     pub pose: PoseParams,
     /// Below this fitness the pose is withheld (status `Rejected`).
@@ -74,10 +77,11 @@ impl Default for PipelineParams {
             plane_max_angle_rad: 10f64.to_radians(),
             plane_max_height_error_m: 0.03,
             object_min_height_m: 0.005,
-            voxel_size_m: 0.003,
+            voxel_size_m: 0.004,
             dbscan: DbscanParams::default(),
             color_gate: 0.08,
             max_extent_ratio: 1.5,
+            association_coarse_margin: 0.15,
             pose: PoseParams::default(),
             min_fitness: 0.6,
             min_coverage: 0.3,
@@ -134,7 +138,7 @@ pub struct ClusterInfo {
 
 /// Milliseconds spent in each stage.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct StageTimings {
+pub struct StageTimes {
     /// Input: decoding the PointCloud2 buffer (when given one), transforming to the world frame
     /// and cropping to the workspace, in one fused pass.
     pub input_ms: f64,
@@ -152,6 +156,49 @@ pub struct StageTimings {
     pub pose_ms: f64,
     /// Everything.
     pub total_ms: f64,
+}
+
+/// Stage times by the wall clock and by this thread's CPU clock. They differ when the machine
+/// is loaded (the thread waits for a core); the CPU figure is what the stage costs on one core.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct StageTimings {
+    /// Wall-clock milliseconds.
+    pub wall: StageTimes,
+    /// Thread CPU milliseconds.
+    pub cpu: StageTimes,
+}
+
+impl StageTimings {
+    fn set(&mut self, field: impl Fn(&mut StageTimes) -> &mut f64, (wall, cpu): (f64, f64)) {
+        *field(&mut self.wall) = wall;
+        *field(&mut self.cpu) = cpu;
+    }
+}
+
+/// A point in time on both clocks.
+#[derive(Clone, Copy)]
+struct Stamp {
+    wall: Instant,
+    cpu_ns: i128,
+}
+
+impl Stamp {
+    fn now() -> Self {
+        let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+        Self {
+            wall: Instant::now(),
+            cpu_ns: i128::from(t.tv_sec) * 1_000_000_000 + i128::from(t.tv_nsec),
+        }
+    }
+
+    /// (wall ms, cpu ms) since `self`.
+    fn elapsed(&self) -> (f64, f64) {
+        let now = Self::now();
+        (
+            now.wall.duration_since(self.wall).as_secs_f64() * 1e3,
+            (now.cpu_ns - self.cpu_ns) as f64 * 1e-6,
+        )
+    }
 }
 
 /// How many points each stage kept.
@@ -194,10 +241,6 @@ pub struct Pipeline {
     models: Vec<PreparedModel>,
 }
 
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
-}
-
 impl Pipeline {
     /// Prepares the models (k-d trees) once.
     pub fn new(models: Vec<ObjectModel>, params: PipelineParams) -> Self {
@@ -237,7 +280,7 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
-        let start = Instant::now();
+        let start = Stamp::now();
         let world =
             crop_pointcloud2_to_world(layout, data, world_from_camera, &self.workspace(table))?;
         let input = layout.width as usize * layout.height as usize;
@@ -255,7 +298,7 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
-        let start = Instant::now();
+        let start = Stamp::now();
         let world = crop_to_world(cloud, world_from_camera, &self.workspace(table))?;
         self.estimate_world(world, cloud.len(), world_from_camera, table, start)
     }
@@ -266,15 +309,13 @@ impl Pipeline {
         input_points: usize,
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
-        start: Instant,
+        start: Stamp,
     ) -> Result<Estimate, PerceptionError> {
         let p = &self.params;
-        let mut tm = StageTimings {
-            input_ms: ms(start),
-            ..StageTimings::default()
-        };
+        let mut tm = StageTimings::default();
+        tm.set(|s| &mut s.input_ms, start.elapsed());
 
-        let t = Instant::now();
+        let t = Stamp::now();
         let mut plane_params = p.plane;
         plane_params.prior = Some(PlanePrior {
             point: Some(Vector3::new(
@@ -297,26 +338,26 @@ impl Pipeline {
             }
             other => other?,
         };
-        tm.plane_ms = ms(t);
+        tm.set(|s| &mut s.plane_ms, t.elapsed());
 
-        let t = Instant::now();
+        let t = Stamp::now();
         let above = remove_plane(
             &world,
             &plane.plane,
             p.object_min_height_m,
             p.workspace_above_m,
         );
-        tm.segment_ms = ms(t);
+        tm.set(|s| &mut s.segment_ms, t.elapsed());
 
-        let t = Instant::now();
+        let t = Stamp::now();
         let objects_cloud = voxel_downsample(&above, p.voxel_size_m)?;
-        tm.voxel_ms = ms(t);
+        tm.set(|s| &mut s.voxel_ms, t.elapsed());
 
-        let t = Instant::now();
+        let t = Stamp::now();
         let clustering = dbscan(&objects_cloud, &p.dbscan)?;
-        tm.cluster_ms = ms(t);
+        tm.set(|s| &mut s.cluster_ms, t.elapsed());
 
-        let t = Instant::now();
+        let t = Stamp::now();
         let cluster_pts: Vec<Vec<[f32; 3]>> = clustering
             .clusters
             .iter()
@@ -365,18 +406,44 @@ impl Pipeline {
                 }
             }
         }
-        tm.color_ms = ms(t);
+        tm.set(|s| &mut s.color_ms, t.elapsed());
 
-        // ICP on every gated pair; cost combines colour and fit; Hungarian picks the pairs.
-        let t = Instant::now();
+        // Coarse ICP on every gated pair; pairs far behind the best coarse score for their
+        // cluster are dropped (e.g. the round peg's model on the square peg's cluster); fine
+        // ICP on the rest; the cost combines colour and fit; Hungarian picks the pairs.
+        let t = Stamp::now();
         let camera = world_from_camera.translation.vector;
         let inlier_d = p.pose.fine.inlier_distance_m;
-        let mut fits: Vec<Option<PoseEstimate>> = Vec::with_capacity(gated.len());
+        let coarse: Vec<Option<CoarseFit>> = gated
+            .iter()
+            .map(|&(ci, mi, _)| {
+                coarse_fit(
+                    &cluster_pts[ci],
+                    &self.models[mi],
+                    &plane.plane,
+                    &camera,
+                    &p.pose,
+                )
+                .ok()
+            })
+            .collect();
+        let mut best_coarse = vec![0.0f64; clusters.len()];
+        for (k, &(ci, _, _)) in gated.iter().enumerate() {
+            if let Some(c) = &coarse[k] {
+                best_coarse[ci] = best_coarse[ci].max(c.best_score());
+            }
+        }
+        let mut fits: Vec<Option<PoseEstimate>> = vec![None; gated.len()];
         let mut cost = vec![vec![f64::INFINITY; self.models.len()]; clusters.len()];
-        for &(ci, mi, cd) in &gated {
-            let fit = estimate_pose(
+        for (k, &(ci, mi, cd)) in gated.iter().enumerate() {
+            let Some(c) = &coarse[k] else { continue };
+            if c.best_score() < best_coarse[ci] - p.association_coarse_margin {
+                continue;
+            }
+            let fit = refine_pose(
                 &cluster_pts[ci],
                 &self.models[mi],
+                c,
                 &plane.plane,
                 &camera,
                 &p.pose,
@@ -388,7 +455,7 @@ impl Pipeline {
                     + (f.inlier_rmse_m / inlier_d).min(2.0)
                     + (1.0 - f.coverage.min(1.0));
             }
-            fits.push(fit);
+            fits[k] = fit;
         }
         let assignment = crate::associate::hungarian(&cost);
         let mut objects: Vec<ObjectEstimate> = self
@@ -430,8 +497,8 @@ impl Pipeline {
                 }
             }
         }
-        tm.pose_ms = ms(t);
-        tm.total_ms = ms(start);
+        tm.set(|s| &mut s.pose_ms, t.elapsed());
+        tm.set(|s| &mut s.total_ms, start.elapsed());
         let counts = StageCounts {
             input: input_points,
             cropped: world.len(),

@@ -82,16 +82,23 @@ pub struct PoseParams {
     pub coarse: IcpParams,
     /// ICP run on the best hypotheses (all points, to convergence).
     pub fine: IcpParams,
-    /// How many of the best coarse hypotheses get the fine ICP.
+    /// The fine ICP runs on the best `refine_top` coarse hypotheses whose coarse score is
+    /// within `refine_margin` of the best (scores: fitness discounted by RMSE, 0–1) …
     pub refine_top: usize,
-    /// … among those whose coarse score is within this margin of the best (score: fitness
-    /// discounted by RMSE, 0–1).
+    /// … (see `refine_top`) …
     pub refine_margin: f64,
+    /// … and goes on down the ranking, up to `refine_max` hypotheses, while the best fine
+    /// fitness is below `good_fitness`.
+    pub refine_max: usize,
+    /// See `refine_max`.
+    pub good_fitness: f64,
     /// The initial centre is pushed away from the camera by this fraction of the model's
     /// horizontal radius (the visible points' centroid is biased toward the camera).
     pub center_bias_fraction: f64,
     /// Model points within this distance of a cluster point count as seen, metres (coverage).
     pub coverage_distance_m: f64,
+    /// Coverage checks at most this many model points (a regular stride).
+    pub coverage_max_model_points: usize,
     /// Model points lower than this above the table are not expected to be seen (they were
     /// removed with the plane), metres.
     pub hidden_below_height_m: f64,
@@ -104,7 +111,7 @@ impl Default for PoseParams {
             yaw_hypotheses: 4,
             coarse: IcpParams {
                 method: IcpMethod::PointToPlane,
-                max_iterations: 8,
+                max_iterations: 12,
                 max_correspondence_distance_m: 0.03,
                 min_correspondence_distance_m: 0.006,
                 max_source_points: 100,
@@ -112,16 +119,21 @@ impl Default for PoseParams {
             },
             fine: IcpParams {
                 method: IcpMethod::PointToPlane,
-                max_iterations: 20,
+                max_iterations: 15,
+                convergence_translation_m: 5e-5,
+                convergence_rotation_rad: 5e-5,
                 max_correspondence_distance_m: 0.012,
                 min_correspondence_distance_m: 0.003,
-                max_source_points: 400,
+                max_source_points: 300,
                 ..IcpParams::default()
             },
             refine_top: 2,
             refine_margin: 0.1,
+            refine_max: 4,
+            good_fitness: 0.85,
             center_bias_fraction: 0.4,
             coverage_distance_m: 0.005,
+            coverage_max_model_points: 800,
             hidden_below_height_m: 0.006,
         }
     }
@@ -266,17 +278,22 @@ pub fn initial_hypotheses(
     out
 }
 
-/// Estimates the pose of `model` from its cluster (world-frame points).
-///
-/// # Errors
-/// [`PerceptionError::TooFewPoints`] for fewer than 6 points.
-pub fn estimate_pose(
-    cluster: &[[f32; 3]],
-    model: &PreparedModel,
-    table: &Plane,
-    camera_world: &Vector3<f64>,
-    params: &PoseParams,
-) -> Result<PoseEstimate, PerceptionError> {
+/// The coarse stage's outcome: every hypothesis after a short ICP, best first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoarseFit {
+    /// (score, ICP result) per hypothesis, best score first. The score is the fitness
+    /// discounted by the RMSE (0–1).
+    pub ranked: Vec<(f64, crate::icp::IcpResult)>,
+}
+
+impl CoarseFit {
+    /// The best coarse score (0 when there is none).
+    pub fn best_score(&self) -> f64 {
+        self.ranked.first().map_or(0.0, |c| c.0)
+    }
+}
+
+fn check_cluster(cluster: &[[f32; 3]]) -> Result<(), PerceptionError> {
     if cluster.len() < 6 {
         return Err(PerceptionError::TooFewPoints {
             stage: "pose estimation",
@@ -284,9 +301,24 @@ pub fn estimate_pose(
             got: cluster.len(),
         });
     }
+    Ok(())
+}
+
+/// Coarse stage: builds the hypotheses ([`initial_hypotheses`]) and runs the coarse ICP on each.
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] for fewer than 6 points.
+pub fn coarse_fit(
+    cluster: &[[f32; 3]],
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Result<CoarseFit, PerceptionError> {
+    check_cluster(cluster)?;
     let pts: Vec<Vector3<f64>> = cluster.iter().map(|p| crate::util::v64(*p)).collect();
     let hyps = initial_hypotheses(&pts, model, table, camera_world, params);
-    let mut coarse = Vec::with_capacity(hyps.len());
+    let mut ranked = Vec::with_capacity(hyps.len());
     for h in &hyps {
         let r = icp(
             cluster,
@@ -295,19 +327,42 @@ pub fn estimate_pose(
             &params.coarse,
             Some(*camera_world),
         )?;
-        coarse.push((
+        ranked.push((
             hypothesis_score(r.fitness, r.inlier_rmse_m, params.coarse.inlier_distance_m),
             r,
         ));
     }
-    coarse.sort_by(|a, b| b.0.total_cmp(&a.0));
+    ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+    Ok(CoarseFit { ranked })
+}
+
+/// Fine stage: full ICP from the best coarse hypotheses (`refine_top`, within
+/// `refine_margin`), then the canonical pose and the coverage.
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] for fewer than 6 points or no hypothesis.
+pub fn refine_pose(
+    cluster: &[[f32; 3]],
+    model: &PreparedModel,
+    coarse: &CoarseFit,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Result<PoseEstimate, PerceptionError> {
+    check_cluster(cluster)?;
+    let top_score = coarse.best_score();
     let mut best: Option<(f64, crate::icp::IcpResult)> = None;
-    let top_score = coarse.first().map_or(0.0, |c| c.0);
-    for (_, c) in coarse
+    for (i, (score, c)) in coarse
+        .ranked
         .iter()
-        .take(params.refine_top.max(1))
-        .filter(|c| c.0 >= top_score - params.refine_margin)
+        .enumerate()
+        .take(params.refine_max.max(1))
     {
+        let close = *score >= top_score - params.refine_margin;
+        let unsatisfied = best.is_none_or(|(_, b)| b.fitness < params.good_fitness);
+        if i > 0 && !(close && i < params.refine_top) && !unsatisfied {
+            break;
+        }
         let r = icp(
             cluster,
             &model.target,
@@ -323,7 +378,7 @@ pub fn estimate_pose(
     let Some((_, r)) = best else {
         return Err(PerceptionError::TooFewPoints {
             stage: "pose estimation",
-            needed: 6,
+            needed: 1,
             got: 0,
         });
     };
@@ -342,9 +397,25 @@ pub fn estimate_pose(
         fitness: r.fitness,
         inlier_rmse_m: r.inlier_rmse_m,
         coverage,
-        hypotheses: hyps.len(),
+        hypotheses: coarse.ranked.len(),
         converged: r.converged,
     })
+}
+
+/// Estimates the pose of `model` from its cluster (world-frame points): [`coarse_fit`] then
+/// [`refine_pose`].
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] for fewer than 6 points.
+pub fn estimate_pose(
+    cluster: &[[f32; 3]],
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Result<PoseEstimate, PerceptionError> {
+    let coarse = coarse_fit(cluster, model, table, camera_world, params)?;
+    refine_pose(cluster, model, &coarse, table, camera_world, params)
 }
 
 /// Among `pose · S` for the symmetry rotations S, the one whose +z is most aligned with `up`,
@@ -382,7 +453,12 @@ fn coverage(
     let tree = KdTree::build(cluster);
     let d2 = (params.coverage_distance_m * params.coverage_distance_m) as f32;
     let (mut expected, mut seen) = (0usize, 0usize);
-    for (p, n) in model.points.iter().zip(&model.normals) {
+    let stride = model
+        .points
+        .len()
+        .div_ceil(params.coverage_max_model_points.max(1))
+        .max(1);
+    for (p, n) in model.points.iter().zip(&model.normals).step_by(stride) {
         let pw = pose * Point3::from(crate::util::v64(*p));
         let nw = pose.rotation * crate::util::v64(*n);
         let to_cam = camera_world - pw.coords;

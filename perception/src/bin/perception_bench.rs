@@ -3,28 +3,31 @@
 //! ```text
 //! perception_bench --models <models.json> [--repeat N] <scene.json>...
 //! ```
-//! Prints one JSON line per scene (stage milliseconds — medians over `--repeat` runs — and per
-//! ground-truth object the estimated pose, fit figures and symmetry-aware error) and a summary
-//! JSON line last. Each run starts from the scene's PLY packed as a PointCloud2 buffer (x, y,
-//! z, rgb float32; what a driver publishes), so decoding it (`input_ms`) is part of the total.
-//! Single-threaded. Per scene, `ms` holds the median and `min_ms` the minimum over the repeats
-//! (the minimum is the figure least disturbed by other load on the machine).
+//! Prints one JSON line per scene and a summary JSON line last. Each run starts from the
+//! scene's PLY packed as a PointCloud2 buffer (x, y, z, rgb float32; what a driver publishes),
+//! so decoding it (`input_ms`) is part of the total. Single-threaded.
+//!
+//! Per scene: `ms` (wall clock) and `cpu_ms` (this thread's CPU time) are medians over the
+//! `--repeat` runs, `min_ms` the wall-clock minimum; then per ground-truth object the status,
+//! estimated pose, fit figures and the symmetry-aware error. The summary has the medians over
+//! scenes of those, the worst total, the error medians and maxima, and the fraction of
+//! non-occluded objects within L1 (5 mm and 5°).
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use perception::eval::{false_positives, score};
+use perception::eval::{false_positives, score, OCCLUDED_BELOW_VISIBLE_FRACTION};
 use perception::model::load_models_json;
-use perception::pipeline::{Pipeline, PipelineParams, StageTimings, TablePrior};
+use perception::pipeline::{Pipeline, PipelineParams, StageTimes, TablePrior};
 use perception::scene::load_scene;
 use perception::util::{median, quat_xyzw};
-use serde_json::{json, Value};
+use serde_json::{json, Map, Value};
 
 const STAGES: [&str; 8] = [
     "input", "plane", "segment", "voxel", "cluster", "color", "pose", "total",
 ];
 
-fn stage_values(t: &StageTimings) -> [f64; 8] {
+fn stage_values(t: &StageTimes) -> [f64; 8] {
     [
         t.input_ms,
         t.plane_ms,
@@ -40,6 +43,18 @@ fn stage_values(t: &StageTimings) -> [f64; 8] {
 fn round(v: f64, digits: i32) -> f64 {
     let s = 10f64.powi(digits);
     (v * s).round() / s
+}
+
+/// Per-stage statistic over runs (rows) → JSON object `{stage_ms: value}`.
+fn stage_map(rows: &[[f64; 8]], stat: impl Fn(&[f64]) -> Option<f64>) -> Map<String, Value> {
+    STAGES
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let col: Vec<f64> = rows.iter().map(|r| r[k]).collect();
+            (format!("{s}_ms"), json!(stat(&col).map(|v| round(v, 3))))
+        })
+        .collect()
 }
 
 fn main() -> Result<()> {
@@ -71,12 +86,13 @@ fn main() -> Result<()> {
     }
     let models = load_models_json(&models_path)?;
     let pipeline = Pipeline::new(models.clone(), PipelineParams::default());
+    let min = |v: &[f64]| v.iter().copied().reduce(f64::min);
+    let max = |v: &[f64]| v.iter().copied().reduce(f64::max);
 
-    let mut per_stage: Vec<Vec<f64>> = vec![Vec::new(); STAGES.len()];
-    let mut per_stage_min: Vec<Vec<f64>> = vec![Vec::new(); STAGES.len()];
+    // Per scene: median wall, median cpu, min wall.
+    let (mut scene_wall, mut scene_cpu, mut scene_min) = (Vec::new(), Vec::new(), Vec::new());
     let (mut t_err, mut r_err) = (Vec::new(), Vec::new());
-    let (mut n_objects, mut n_visible, mut n_visible_ok, mut n_fp, mut n_failed) =
-        (0usize, 0usize, 0usize, 0usize, 0usize);
+    let (mut n_objects, mut n_visible, mut n_visible_ok, mut n_fp, mut n_failed) = (0, 0, 0, 0, 0);
     for path in &scenes {
         let (scene, cloud) =
             load_scene(path).with_context(|| format!("loading {}", path.display()))?;
@@ -87,12 +103,13 @@ fn main() -> Result<()> {
             size_xy_m: [scene.table.size[0], scene.table.size[1]],
         };
         let cam = scene.world_from_camera();
-        let mut runs = Vec::with_capacity(repeat);
+        let (mut wall, mut cpu) = (Vec::with_capacity(repeat), Vec::with_capacity(repeat));
         let mut last = None;
         for _ in 0..repeat {
             match pipeline.estimate_pointcloud2(&layout, &data, &cam, &table) {
                 Ok(e) => {
-                    runs.push(stage_values(&e.timings));
+                    wall.push(stage_values(&e.timings.wall));
+                    cpu.push(stage_values(&e.timings.cpu));
                     last = Some(e);
                 }
                 Err(e) => {
@@ -111,20 +128,25 @@ fn main() -> Result<()> {
             n_visible += scene
                 .objects
                 .iter()
-                .filter(|o| o.visible_fraction.is_none_or(|v| v >= 0.5))
+                .filter(|o| {
+                    o.visible_fraction
+                        .is_none_or(|v| v >= OCCLUDED_BELOW_VISIBLE_FRACTION)
+                })
                 .count();
             continue;
         };
-        let ms: Vec<f64> = (0..STAGES.len())
-            .map(|k| median(&runs.iter().map(|r| r[k]).collect::<Vec<_>>()).unwrap_or(0.0))
-            .collect();
-        let min_ms: Vec<f64> = (0..STAGES.len())
-            .map(|k| runs.iter().map(|r| r[k]).fold(f64::INFINITY, f64::min))
-            .collect();
-        for (k, v) in ms.iter().enumerate() {
-            per_stage[k].push(*v);
-            per_stage_min[k].push(min_ms[k]);
-        }
+        let wall_med: [f64; 8] = std::array::from_fn(|k| {
+            median(&wall.iter().map(|r| r[k]).collect::<Vec<_>>()).unwrap_or(0.0)
+        });
+        let cpu_med: [f64; 8] = std::array::from_fn(|k| {
+            median(&cpu.iter().map(|r| r[k]).collect::<Vec<_>>()).unwrap_or(0.0)
+        });
+        let wall_min: [f64; 8] = std::array::from_fn(|k| {
+            min(&wall.iter().map(|r| r[k]).collect::<Vec<_>>()).unwrap_or(0.0)
+        });
+        scene_wall.push(wall_med);
+        scene_cpu.push(cpu_med);
+        scene_min.push(wall_min);
         let scores = score(&est, &scene.objects, &models);
         let fps = false_positives(&est, &scene.objects);
         n_fp += fps.len();
@@ -159,22 +181,14 @@ fn main() -> Result<()> {
                 })
             })
             .collect();
-        let stage_ms: serde_json::Map<String, Value> = STAGES
-            .iter()
-            .zip(&ms)
-            .map(|(k, v)| (format!("{k}_ms"), json!(round(*v, 3))))
-            .collect();
-        let stage_min_ms: serde_json::Map<String, Value> = STAGES
-            .iter()
-            .zip(&min_ms)
-            .map(|(k, v)| (format!("{k}_ms"), json!(round(*v, 3))))
-            .collect();
+        let one = |r: [f64; 8]| stage_map(&[r], |v| v.first().copied());
         println!(
             "{}",
             json!({
                 "scene": path.display().to_string(),
-                "ms": stage_ms,
-                "min_ms": stage_min_ms,
+                "ms": one(wall_med),
+                "cpu_ms": one(cpu_med),
+                "min_ms": one(wall_min),
                 "counts": est.counts,
                 "unmatched_clusters": est.clusters.iter().filter(|c| c.model_id.is_none()).count(),
                 "false_positives": fps,
@@ -182,18 +196,7 @@ fn main() -> Result<()> {
             })
         );
     }
-    let med = |v: &[f64]| median(v).map(|x| round(x, 4));
-    let max = |v: &[f64]| v.iter().copied().reduce(f64::max).map(|x| round(x, 4));
-    let median_ms: serde_json::Map<String, Value> = STAGES
-        .iter()
-        .zip(&per_stage)
-        .map(|(k, v)| (format!("{k}_ms"), json!(med(v))))
-        .collect();
-    let median_min_ms: serde_json::Map<String, Value> = STAGES
-        .iter()
-        .zip(&per_stage_min)
-        .map(|(k, v)| (format!("{k}_ms"), json!(med(v))))
-        .collect();
+    let r4 = |v: Option<f64>, d: i32| v.map(|x| round(x, d));
     println!(
         "{}",
         json!({
@@ -201,16 +204,18 @@ fn main() -> Result<()> {
             "scenes": scenes.len(),
             "failed_scenes": n_failed,
             "repeat": repeat,
-            "median_ms": median_ms,
-            "median_of_min_ms": median_min_ms,
-            "max_total_ms": max(&per_stage[STAGES.len() - 1]),
+            "median_ms": stage_map(&scene_wall, median),
+            "median_cpu_ms": stage_map(&scene_cpu, median),
+            "median_of_min_ms": stage_map(&scene_min, median),
+            "max_total_ms": r4(max(&scene_wall.iter().map(|r| r[7]).collect::<Vec<_>>()), 3),
+            "max_total_cpu_ms": r4(max(&scene_cpu.iter().map(|r| r[7]).collect::<Vec<_>>()), 3),
             "objects": n_objects,
             "non_occluded_objects": n_visible,
             "within_l1_fraction": if n_visible > 0 { round(n_visible_ok as f64 / n_visible as f64, 4) } else { 0.0 },
-            "median_translation_error_m": med(&t_err).map(|v| round(v, 5)),
-            "max_translation_error_m": max(&t_err).map(|v| round(v, 5)),
-            "median_rotation_error_deg": med(&r_err).map(|v| round(v, 3)),
-            "max_rotation_error_deg": max(&r_err).map(|v| round(v, 3)),
+            "median_translation_error_m": r4(median(&t_err), 5),
+            "max_translation_error_m": r4(max(&t_err), 5),
+            "median_rotation_error_deg": r4(median(&r_err), 3),
+            "max_rotation_error_deg": r4(max(&r_err), 3),
             "false_positives": n_fp,
         })
     );
