@@ -15,6 +15,8 @@
 //! isolation guard, for tests and demos).
 //!
 //! See the crate's README for the conventions every node follows.
+//!
+//! The `node` module's docs show a node's `main` from start to finish.
 
 pub mod args;
 pub mod config;

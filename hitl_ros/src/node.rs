@@ -9,6 +9,30 @@
 //! Every `create_*` method takes names as the node writes them (`joint_states`, `~/status`,
 //! `/plan_tamp`) and resolves them with the namespace and the remap rules, so a node never
 //! builds DDS names itself.
+//!
+//! A node's `main`, start to finish:
+//!
+//! ```no_run
+//! use hitl_ros::{config::{self, NodeSpec, Startup}, isolation::Isolation, node, params::ParamDecl, qos};
+//! use ros2_interfaces_jazzy_serde::sensor_msgs::msg::JointState;
+//! use ros2_client::MessageTypeName;
+//!
+//! fn main() -> anyhow::Result<()> {
+//!     let spec = NodeSpec::new("sim_robot", "Simulated Panda.")
+//!         .param(ParamDecl::double("rate_hz", 20.0).units("Hz").range_f64(1.0, 1000.0).describe("Control rate."));
+//!     let config = match config::init(&spec)? {
+//!         Startup::Help(text) => { print!("{text}"); return Ok(()); }
+//!         Startup::Run(config) => config,
+//!     };
+//!     node::init_logging(config.log());
+//!     let rate_hz = config.params().f64("rate_hz")?;
+//!     let mut node = node::create_node(&config, Isolation::FromEnv)?;
+//!     let joint_states = node.create_publisher::<JointState>(
+//!         "joint_states", MessageTypeName::new("sensor_msgs", "JointState"), &qos::sensor())?;
+//!     # let _ = (rate_hz, joint_states);
+//!     Ok(())
+//! }
+//! ```
 
 use std::{
     sync::{Arc, Mutex, PoisonError},
