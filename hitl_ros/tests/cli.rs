@@ -51,9 +51,12 @@ fn types_lists_the_registry() {
     }
 }
 
+/// Arguments, environment, and a text the error message must contain.
+type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
+
 #[test]
 fn errors_exit_1_with_a_message_before_any_dds() {
-    let cases: &[(&[&str], &[(&str, &str)], &str)] = &[
+    let cases: &[Case] = &[
         (
             &["pub", "/t", "std_msgs/msg/String", "not json"],
             &[],
