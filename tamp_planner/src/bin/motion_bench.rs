@@ -4,12 +4,15 @@
 //! ```text
 //! cargo run --release -p tamp_planner --bin motion_bench -- <problems.json>
 //!     [--seed N] [--timeout-ms MS] [--resolution-rad R] [--range-rad R] [--clearance-m M]
-//!     [--shortcut-attempts N] [--shortcut-failures N]
+//!     [--shortcut-attempts N] [--shortcut-failures N] [--first-pass greedy|reduce|none]
+//!     [--repeat N]
 //!     [--verify-rad R] [--joint-limits urdf|mbm] [--set NAME]... [--emit-paths]
 //! ```
 //!
 //! Prints one JSON line per problem and a summary JSON object as the last line. Each problem
-//! is planned on one thread, with a fresh planner, from the same seed. A returned path is
+//! is planned on one thread, with a fresh planner, from the same seed. With `--repeat N` each
+//! problem is planned N times (identical work) and the fastest run is reported, which filters
+//! out time lost to other processes on a shared machine. A returned path is
 //! re-checked at `--verify-rad` (default 1/64 rad); the exit status is 3 if any fails.
 
 use std::process::ExitCode;
@@ -22,7 +25,7 @@ use tamp_planner::motion::simplify::FirstPass;
 use tamp_planner::motion::space::{path_length, path_valid};
 use tamp_planner::motion::{
     plan_and_simplify, JointBounds, PandaMotion, PlanError, RrtConnect, RrtConnectParams,
-    SimplifyParams, BENCH_FINGER_OPENING_M,
+    SimplifiedPlan, SimplifyParams, BENCH_FINGER_OPENING_M,
 };
 
 /// MotionBenchMaker / VAMP planning limits (`panda_facts.json`, `joint_limits.vamp_mbm_planning`),
@@ -45,6 +48,7 @@ struct Options {
     shortcut_attempts: usize,
     shortcut_failures: usize,
     first_pass: FirstPass,
+    repeat: usize,
     verify_rad: f64,
     mbm_limits: bool,
     sets: Vec<String>,
@@ -53,7 +57,7 @@ struct Options {
 
 const USAGE: &str = "usage: motion_bench <problems.json> [--seed N] [--timeout-ms MS] \
 [--resolution-rad R] [--range-rad R] [--clearance-m M] [--shortcut-attempts N] \
-[--shortcut-failures N] [--verify-rad R] [--joint-limits urdf|mbm] [--set NAME]... \
+[--shortcut-failures N] [--first-pass greedy|reduce|none] [--repeat N] [--verify-rad R] [--joint-limits urdf|mbm] [--set NAME]... \
 [--emit-paths]";
 
 fn parse_args() -> Result<Options> {
@@ -68,6 +72,7 @@ fn parse_args() -> Result<Options> {
         shortcut_attempts: SimplifyParams::default().max_shortcut_attempts,
         shortcut_failures: SimplifyParams::default().max_consecutive_failures,
         first_pass: SimplifyParams::default().first_pass,
+        repeat: 1,
         verify_rad: 1.0 / 64.0,
         mbm_limits: false,
         sets: Vec::new(),
@@ -109,6 +114,7 @@ fn parse_args() -> Result<Options> {
                 other => bail!("--joint-limits {other:?}: expected urdf or mbm\n{USAGE}"),
             },
             "--set" => o.sets.push(value(&mut args, &a)?),
+            "--repeat" => o.repeat = value(&mut args, &a)?,
             "--emit-paths" => o.emit_paths = true,
             "--bench" => {} // passed by `cargo bench`; ignored
             "-h" | "--help" => {
@@ -123,6 +129,9 @@ fn parse_args() -> Result<Options> {
     o.file = file.with_context(|| format!("no problem file given\n{USAGE}"))?;
     if !(o.timeout_ms.is_finite() && o.timeout_ms >= 0.0) {
         bail!("--timeout-ms must be finite and >= 0");
+    }
+    if o.repeat == 0 {
+        bail!("--repeat must be >= 1");
     }
     if !(o.verify_rad > 0.0 && o.verify_rad.is_finite()) {
         bail!("--verify-rad must be > 0");
@@ -216,9 +225,22 @@ fn run_problem(
         first_pass: o.first_pass,
         ..SimplifyParams::default()
     };
-    let t0 = Instant::now();
-    let result = plan_and_simplify(&mut planner, &mut checker, &p.start, &p.goals, &simplify);
-    let wall_us = t0.elapsed().as_secs_f64() * 1e6;
+    // Repeats do the same work (same seeds); the fastest run is the least disturbed by other
+    // processes on the machine.
+    let mut best: Option<(f64, Result<SimplifiedPlan, PlanError>)> = None;
+    for _ in 0..o.repeat {
+        let t0 = Instant::now();
+        let r = plan_and_simplify(&mut planner, &mut checker, &p.start, &p.goals, &simplify);
+        let wall_us = t0.elapsed().as_secs_f64() * 1e6;
+        let t = match &r {
+            Ok(r) => (r.plan_s + r.simplify_s) * 1e6,
+            Err(_) => wall_us,
+        };
+        if best.as_ref().is_none_or(|(b, _)| t < *b) {
+            best = Some((wall_us, r));
+        }
+    }
+    let (wall_us, result) = best.expect("at least one run");
     let mut line = Map::new();
     line.insert("set".into(), json!(p.set));
     line.insert("index".into(), json!(p.index));
@@ -341,6 +363,7 @@ fn run() -> Result<bool> {
         "summary": true,
         "file": o.file,
         "seed": o.seed,
+        "repeat": o.repeat,
         "timeout_ms": o.timeout_ms,
         "resolution_rad": o.resolution_rad,
         "range_rad": o.range_rad,

@@ -57,7 +57,7 @@ impl Default for RrtConnectParams {
             timeout_s: 1.0,
             seed: 0,
             try_direct: true,
-            clearance_m: 0.002,
+            clearance_m: 0.003,
             clearance_taper_rad: 0.1,
         }
     }
