@@ -696,3 +696,80 @@ fn bad_input_is_rejected_with_a_clear_message_and_no_panic() {
         assert!(text.contains(needle), "--help lacks `{needle}`:\n{text}");
     }
 }
+
+#[test]
+fn parameter_sets_while_running_go_through_the_declared_checks() {
+    isolate();
+    // A running node (echo, until terminated) named /r/listener.
+    let mut node = topic_tool(
+        "listener",
+        &[
+            "echo",
+            "/t/x",
+            "std_msgs/msg/String",
+            "--ros-args",
+            "-r",
+            "__node:=listener",
+            "-r",
+            "__ns:=/r",
+            "-p",
+            "timeout_s:=60",
+        ],
+        &[],
+    );
+    node.wait_for_stderr("subscribed to /t/x", STEP);
+    let set = |name: &str, yaml: &str| {
+        let name = format!("name:={name}");
+        // The fixture's own `value` parameter is a string: quote the YAML so it stays one.
+        let value = format!("value:='{yaml}'");
+        let client = NodeProcess::spawn(
+            "param-client",
+            &fixture(),
+            &[
+                "param-client",
+                "--ros-args",
+                "-p",
+                "target:=/r/listener",
+                "-p",
+                &name,
+                "-p",
+                &value,
+            ],
+            &[],
+        )
+        .finish(STEP);
+        assert_success("param-client", &client);
+        json_lines(&client)
+    };
+    let out_of_range = set("rate_hz", "0.0");
+    assert_eq!(out_of_range[0]["successful"], false);
+    let reason = out_of_range[0]["reason"].as_str().expect("a reason");
+    assert!(
+        reason.contains("out of range") && reason.contains("[0.001, 100000.0] Hz"),
+        "{reason}"
+    );
+    assert_eq!(out_of_range[1]["value"], "1.0", "unchanged");
+
+    let ok = set("rate_hz", "5.0");
+    assert_eq!(ok[0]["successful"], true, "{ok:?}");
+    assert_eq!(ok[1]["value"], "5.0");
+
+    let not_a_choice = set("qos_reliability", "sometimes");
+    assert_eq!(not_a_choice[0]["successful"], false);
+    assert!(not_a_choice[0]["reason"]
+        .as_str()
+        .unwrap_or_default()
+        .contains("one of reliable, best_effort"));
+
+    let unknown = set("rate_hzz", "1.0");
+    assert_eq!(unknown[0]["successful"], false);
+
+    node.terminate();
+    let finished = node.finish(STEP);
+    assert_eq!(
+        finished.status.code(),
+        Some(130),
+        "SIGTERM ends it cleanly; stderr:\n{}",
+        finished.stderr
+    );
+}

@@ -7,6 +7,8 @@
 //! dds_fixture episode-server  serves hitl_tamp_msgs/action/RunEpisode on `run_episode`
 //! dds_fixture episode-client  sends one goal, prints feedback and result as JSON lines
 //! dds_fixture discover        prints the DDS topic names seen once `expect` is among them
+//! dds_fixture param-client    sets one parameter of another node (`ros2 param set`), then
+//!                             reads it back; prints both answers as JSON
 //! ```
 //!
 //! Every mode takes `--ros-args` (namespace, remaps, parameters; see `--help` per mode).
@@ -19,8 +21,8 @@ use anyhow::{anyhow, bail, Context as _, Result};
 use futures::{FutureExt as _, StreamExt as _};
 use hitl_ros::{
     config::{self, NodeConfig, NodeSpec, Startup},
-    node::{init_logging, RosNode},
-    params::ParamDecl,
+    node::{from_ros_value, init_logging, to_ros_value, RosNode},
+    params::{ParamDecl, ParamValue},
     qos, testing,
 };
 use hitl_tamp_msgs::{
@@ -28,7 +30,13 @@ use hitl_tamp_msgs::{
     srv::{ResetScene, ResetSceneRequest, ResetSceneResponse},
     RosAction as _, RosService as _,
 };
-use ros2_client::action::{AsyncActionServer, GoalEndStatus};
+use ros2_client::{
+    action::{AsyncActionServer, GoalEndStatus},
+    rcl_interfaces::{
+        GetParametersRequest, GetParametersResponse, SetParametersRequest, SetParametersResponse,
+    },
+    Parameter, ServiceTypeName,
+};
 use serde_json::json;
 use smol::channel::Receiver;
 
@@ -80,7 +88,15 @@ fn spec(mode: &str) -> Result<NodeSpec> {
                 timeout_param(),
                 ParamDecl::string("expect", "rt/chatter").describe("A DDS topic name to wait for, e.g. rt/robot_0/cmd."),
             ]),
-        other => bail!("unknown mode `{other}`; modes: reset-server, reset-client, episode-server, episode-client, discover"),
+        "param-client" => NodeSpec::new("param_client", "Sets parameter `name` of node `target` to `value` (YAML) through its set_parameters service, then reads it back.")
+            .usage(&usage)
+            .params([
+                timeout_param(),
+                ParamDecl::string("target", "/hitl_topic").describe("Fully qualified name of the node."),
+                ParamDecl::string("name", "rate_hz").describe("Parameter to set."),
+                ParamDecl::string("value", "1.0").describe("The value, in YAML."),
+            ]),
+        other => bail!("unknown mode `{other}`; modes: reset-server, reset-client, episode-server, episode-client, discover, param-client"),
     })
 }
 
@@ -330,6 +346,57 @@ fn discover(node: RosNode) -> Result<Done> {
     })
 }
 
+fn param_client(mut node: RosNode) -> Result<Done> {
+    let params = node.params();
+    let target = params.str("target")?.to_owned();
+    let name = params.str("name")?.to_owned();
+    let value = ParamValue::parse_yaml(params.str("value")?).map_err(|e| anyhow!("value: {e}"))?;
+    // ros2-client's parameter services: reliable, volatile.
+    let service_qos = qos::service();
+    let set = node.create_client::<SetParametersRequest, SetParametersResponse>(
+        &format!("{target}/set_parameters"),
+        &ServiceTypeName::new("rcl_interfaces", "SetParameters"),
+        &service_qos,
+    )?;
+    let get = node.create_client::<GetParametersRequest, GetParametersResponse>(
+        &format!("{target}/get_parameters"),
+        &ServiceTypeName::new("rcl_interfaces", "GetParameters"),
+        &service_qos,
+    )?;
+    let mut timer = deadline(node.config())?;
+    let n = node.node();
+    smol::block_on(async {
+        let ready = async { futures::join!(set.wait_for_service(n), get.wait_for_service(n)) };
+        futures::select! {
+            _ = ready.fuse() => {}
+            _ = timer => return Ok(Done::TimedOut(format!("{target}'s parameter services did not appear"))),
+        }
+        let request = SetParametersRequest {
+            parameter: vec![Parameter {
+                name: name.clone(),
+                value: to_ros_value(&value),
+            }
+            .into()],
+        };
+        let response = futures::select! {
+            r = set.async_call_service(request).fuse() => r.map_err(|e| anyhow!("set_parameters: {e:?}"))?,
+            _ = timer => return Ok(Done::TimedOut("no set_parameters response".into())),
+        };
+        for result in &response.results {
+            print(&json!({ "successful": result.successful, "reason": result.reason }));
+        }
+        let response = futures::select! {
+            r = get.async_call_service(GetParametersRequest { names: vec![name] }).fuse() => r.map_err(|e| anyhow!("get_parameters: {e:?}"))?,
+            _ = timer => return Ok(Done::TimedOut("no get_parameters response".into())),
+        };
+        for raw in response.values {
+            let value = from_ros_value(&ros2_client::ParameterValue::from(raw));
+            print(&json!({ "value": value.map(|v| v.to_string()) }));
+        }
+        Ok(Done::Ok)
+    })
+}
+
 fn run() -> Result<Done> {
     let mode = std::env::args().nth(1).unwrap_or_default();
     if mode.is_empty() || mode == "--help" || mode == "-h" {
@@ -362,6 +429,7 @@ fn run() -> Result<Done> {
         "reset-client" => reset_client(node),
         "episode-server" => episode_server(node, &stop),
         "episode-client" => episode_client(node),
+        "param-client" => param_client(node),
         _ => discover(node),
     }
 }
