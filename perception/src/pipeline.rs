@@ -61,6 +61,10 @@ pub struct PipelineParams {
     pub association_coarse_margin: f64,
     /// Pose estimation.
     pub pose: PoseParams,
+    /// An estimate whose lowest point floats more than this above the table, with no point of
+    /// another cluster (or noise) under it, is rejected: objects rest on the table or on
+    /// something. `None` disables the check (e.g. to track objects held in the air), metres.
+    pub support_gap_m: Option<f64>,
     /// Below this fitness the pose is withheld (status `Rejected`).
     pub min_fitness: f64,
     /// Below this coverage the pose is flagged `Occluded`.
@@ -83,6 +87,7 @@ impl Default for PipelineParams {
             max_extent_ratio: 1.5,
             association_coarse_margin: 0.15,
             pose: PoseParams::default(),
+            support_gap_m: Some(0.015),
             min_fitness: 0.6,
             min_coverage: 0.3,
         }
@@ -98,7 +103,8 @@ pub enum ObjectStatus {
     /// Found, but only part of its visible surface is in the cloud: the pose is given and
     /// flagged (low confidence).
     Occluded,
-    /// A cluster matched by colour, but the model does not fit it: no pose.
+    /// A cluster matched by colour, but the model does not fit it well enough (low fitness):
+    /// no pose.
     Rejected,
     /// No cluster matched: no pose.
     Missing,
@@ -449,6 +455,19 @@ impl Pipeline {
                 &p.pose,
             )
             .ok();
+            let fit = fit.filter(|f| {
+                p.support_gap_m.is_none_or(|gap| {
+                    supported(
+                        f,
+                        &self.models[mi],
+                        &plane.plane,
+                        &objects_cloud,
+                        &clustering.labels,
+                        ci,
+                        gap,
+                    )
+                })
+            });
             if let Some(f) = &fit {
                 cost[ci][mi] = cd / p.color_gate
                     + 2.0 * (1.0 - f.fitness)
@@ -515,4 +534,45 @@ impl Pipeline {
             timings: tm,
         })
     }
+}
+
+/// Whether the estimate rests on the table (lowest point within `gap_m`) or on something: a
+/// point outside cluster `own` under the object's footprint, just below its lowest point.
+fn supported(
+    fit: &PoseEstimate,
+    model: &PreparedModel,
+    table: &crate::plane::Plane,
+    cloud: &Cloud,
+    labels: &[Option<usize>],
+    own: usize,
+    gap_m: f64,
+) -> bool {
+    let pose = &fit.world_from_model;
+    let stride = model.model.points.len().div_ceil(500).max(1);
+    let bottom = model
+        .model
+        .points
+        .iter()
+        .step_by(stride)
+        .map(|p| {
+            let w = pose * nalgebra::Point3::from(crate::util::v64(*p));
+            table.signed_distance([w.x as f32, w.y as f32, w.z as f32])
+        })
+        .fold(f64::INFINITY, f64::min);
+    if bottom <= gap_m {
+        return true;
+    }
+    let c = pose.translation.vector;
+    let n = table.normal;
+    let r2 = model.radius_xy_m * model.radius_xy_m;
+    (0..cloud.len()).any(|i| {
+        if labels[i] == Some(own) {
+            return false;
+        }
+        let q = cloud.point(i);
+        let h = table.signed_distance(q);
+        let d = crate::util::v64(q) - c;
+        let horizontal = d - n * d.dot(&n);
+        h <= bottom + 0.5 * gap_m && h >= bottom - 2.0 * gap_m && horizontal.norm_squared() <= r2
+    })
 }
