@@ -12,20 +12,22 @@
 //! Prints one JSON line per problem and a summary JSON object as the last line. Each problem
 //! is planned on one thread, with a fresh planner, from the same seed. With `--repeat N` each
 //! problem is planned N times (identical work) and the fastest run is reported, which filters
-//! out time lost to other processes on a shared machine. A returned path is
+//! out time lost to other processes on a shared machine. Times are wall clock (`*_us`) and the
+//! planning thread's CPU time (`*_cpu_us`, which excludes time spent waiting for a core). A returned path is
 //! re-checked at `--verify-rad` (default 1/64 rad); the exit status is 3 if any fails.
 
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use cpu_time::ThreadTime;
 use serde_json::{json, Map, Value};
 use tamp_planner::motion::problems::{build_world, parse_problems, Problem};
 use tamp_planner::motion::simplify::FirstPass;
 use tamp_planner::motion::space::{path_length, path_valid};
 use tamp_planner::motion::{
-    plan_and_simplify, JointBounds, PandaMotion, PlanError, RrtConnect, RrtConnectParams,
-    SimplifiedPlan, SimplifyParams, BENCH_FINGER_OPENING_M,
+    simplify_path, ArmCollisionChecker, JointBounds, PandaMotion, PlanError, RrtConnect,
+    RrtConnectParams, SimplifiedPlan, SimplifyParams, BENCH_FINGER_OPENING_M,
 };
 
 /// MotionBenchMaker / VAMP planning limits (`panda_facts.json`, `joint_limits.vamp_mbm_planning`),
@@ -158,12 +160,14 @@ struct Tally {
     valid_rejected: usize,
     verify_failures: usize,
     times_us: Vec<f64>,
+    cpu_us: Vec<f64>,
     lengths: Vec<f64>,
 }
 
 impl Tally {
     fn json(&mut self) -> Value {
         self.times_us.sort_by(f64::total_cmp);
+        self.cpu_us.sort_by(f64::total_cmp);
         let mean_len = if self.lengths.is_empty() {
             None
         } else {
@@ -177,6 +181,8 @@ impl Tally {
             "median_us": percentile(&self.times_us, 0.5),
             "p95_us": percentile(&self.times_us, 0.95),
             "max_us": self.times_us.last(),
+            "median_cpu_us": percentile(&self.cpu_us, 0.5),
+            "p95_cpu_us": percentile(&self.cpu_us, 0.95),
             "mean_path_length": mean_len,
             "invalid_rejected": self.invalid_rejected,
             "valid_rejected": self.valid_rejected,
@@ -197,6 +203,74 @@ fn error_kind(e: &PlanError) -> &'static str {
         PlanError::AllGoalsInCollision { .. } => "goals_in_collision",
         PlanError::NotSolved { .. } => "not_solved",
     }
+}
+
+/// Wall-clock and thread CPU time of one plan + simplify, microseconds.
+#[derive(Debug, Clone, Copy)]
+struct Timing {
+    plan_us: f64,
+    simplify_us: f64,
+    plan_cpu_us: f64,
+    simplify_cpu_us: f64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            plan_us: f64::INFINITY,
+            simplify_us: f64::INFINITY,
+            plan_cpu_us: f64::INFINITY,
+            simplify_cpu_us: f64::INFINITY,
+        }
+    }
+}
+
+impl Timing {
+    fn min(&self, o: &Timing) -> Timing {
+        Timing {
+            plan_us: self.plan_us.min(o.plan_us),
+            simplify_us: self.simplify_us.min(o.simplify_us),
+            plan_cpu_us: self.plan_cpu_us.min(o.plan_cpu_us),
+            simplify_cpu_us: self.simplify_cpu_us.min(o.simplify_cpu_us),
+        }
+    }
+}
+
+/// Plans and simplifies once (what `tamp_planner::motion::plan_and_simplify` does), timing each
+/// phase.
+fn timed_run(
+    planner: &mut RrtConnect,
+    checker: &mut ArmCollisionChecker<'_>,
+    p: &Problem,
+    simplify: &SimplifyParams,
+) -> (Result<SimplifiedPlan, PlanError>, Timing) {
+    let (c0, t0) = (ThreadTime::now(), Instant::now());
+    let plan = planner.plan(checker, &p.start, &p.goals);
+    let (c1, t1) = (ThreadTime::now(), Instant::now());
+    let mut timing = Timing {
+        plan_us: (t1 - t0).as_secs_f64() * 1e6,
+        plan_cpu_us: c1.duration_since(c0).as_secs_f64() * 1e6,
+        simplify_us: 0.0,
+        simplify_cpu_us: 0.0,
+    };
+    let plan = match plan {
+        Ok(plan) => plan,
+        Err(e) => return (Err(e), timing),
+    };
+    let mut path = plan.path;
+    let simplify_stats = simplify_path(checker, &mut path, planner.edge_check(), simplify);
+    let (c2, t2) = (ThreadTime::now(), Instant::now());
+    timing.simplify_us = (t2 - t1).as_secs_f64() * 1e6;
+    timing.simplify_cpu_us = c2.duration_since(c1).as_secs_f64() * 1e6;
+    let r = SimplifiedPlan {
+        path,
+        goal_index: plan.goal_index,
+        plan_stats: plan.stats,
+        simplify_stats,
+        plan_s: timing.plan_us / 1e6,
+        simplify_s: timing.simplify_us / 1e6,
+    };
+    (Ok(r), timing)
 }
 
 fn run_problem(
@@ -225,22 +299,16 @@ fn run_problem(
         first_pass: o.first_pass,
         ..SimplifyParams::default()
     };
-    // Repeats do the same work (same seeds); the fastest run is the least disturbed by other
-    // processes on the machine.
-    let mut best: Option<(f64, Result<SimplifiedPlan, PlanError>)> = None;
+    // Repeats do the same work (same seeds): every figure is the minimum over the runs, the
+    // one least disturbed by other processes.
+    let mut timing = Timing::default();
+    let mut result = None;
     for _ in 0..o.repeat {
-        let t0 = Instant::now();
-        let r = plan_and_simplify(&mut planner, &mut checker, &p.start, &p.goals, &simplify);
-        let wall_us = t0.elapsed().as_secs_f64() * 1e6;
-        let t = match &r {
-            Ok(r) => (r.plan_s + r.simplify_s) * 1e6,
-            Err(_) => wall_us,
-        };
-        if best.as_ref().is_none_or(|(b, _)| t < *b) {
-            best = Some((wall_us, r));
-        }
+        let (r, t) = timed_run(&mut planner, &mut checker, p, &simplify);
+        timing = timing.min(&t);
+        result = Some(r);
     }
-    let (wall_us, result) = best.expect("at least one run");
+    let result = result.expect("at least one run");
     let mut line = Map::new();
     line.insert("set".into(), json!(p.set));
     line.insert("index".into(), json!(p.index));
@@ -251,7 +319,8 @@ fn run_problem(
     }
     match result {
         Ok(r) => {
-            let total_us = (r.plan_s + r.simplify_s) * 1e6;
+            let total_us = timing.plan_us + timing.simplify_us;
+            let total_cpu_us = timing.plan_cpu_us + timing.simplify_cpu_us;
             let len = path_length(&r.path);
             let mut verifier = setup.checker(&world, 0.0)?;
             let verified = path_valid(&mut verifier, &r.path, o.verify_rad)
@@ -261,13 +330,16 @@ fn run_problem(
                 t.solved += 1;
                 t.solved_valid += usize::from(p.valid);
                 t.times_us.push(total_us);
+                t.cpu_us.push(total_cpu_us);
                 t.lengths.push(len);
                 t.verify_failures += usize::from(!verified);
             }
             line.insert("solved".into(), json!(true));
-            line.insert("plan_us".into(), json!(r.plan_s * 1e6));
-            line.insert("simplify_us".into(), json!(r.simplify_s * 1e6));
+            line.insert("plan_us".into(), json!(timing.plan_us));
+            line.insert("simplify_us".into(), json!(timing.simplify_us));
             line.insert("total_us".into(), json!(total_us));
+            line.insert("plan_cpu_us".into(), json!(timing.plan_cpu_us));
+            line.insert("simplify_cpu_us".into(), json!(timing.simplify_cpu_us));
             line.insert("path_length".into(), json!(len));
             line.insert("waypoints".into(), json!(r.path.len()));
             line.insert("goal_index".into(), json!(r.goal_index));
@@ -306,8 +378,9 @@ fn run_problem(
                 }
             }
             line.insert("solved".into(), json!(false));
-            line.insert("plan_us".into(), json!(wall_us));
+            line.insert("plan_us".into(), json!(timing.plan_us));
             line.insert("simplify_us".into(), json!(0.0));
+            line.insert("plan_cpu_us".into(), json!(timing.plan_cpu_us));
             line.insert("path_length".into(), Value::Null);
             line.insert("error".into(), json!(error_kind(&e)));
             line.insert("message".into(), json!(e.to_string()));
@@ -373,7 +446,7 @@ fn run() -> Result<bool> {
         "verify_rad": o.verify_rad,
         "joint_limits": if o.mbm_limits { "mbm" } else { "urdf" },
         "finger_opening_m": BENCH_FINGER_OPENING_M,
-        "time": "plan+simplify wall time of solved problems, microseconds, one thread",
+        "time": "plan+simplify time of solved problems, microseconds, one thread: *_us wall clock, *_cpu_us thread CPU time; minimum over --repeat runs",
         "sets": per_set,
         "overall": overall.json(),
     });
