@@ -77,8 +77,7 @@ pub fn hungarian(cost: &[Vec<f64>]) -> Vec<Option<usize>> {
         }
     }
     let mut out = vec![None; rows];
-    for j in 1..=n {
-        let i = p[j];
+    for (j, &i) in p.iter().enumerate().skip(1) {
         if i >= 1 && i <= rows && j <= cols {
             let (r, c) = (i - 1, j - 1);
             if c < cost[r].len() && cost[r][c].is_finite() {

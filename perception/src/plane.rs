@@ -122,7 +122,7 @@ pub struct PlaneFit {
 /// [`PerceptionError::NoPlane`] when no hypothesis satisfies the prior with enough inliers,
 /// [`PerceptionError::InvalidParameter`] for a non-positive distance threshold.
 pub fn fit_plane_ransac(cloud: &Cloud, params: &PlaneParams) -> Result<PlaneFit, PerceptionError> {
-    if !(params.distance_threshold_m > 0.0) {
+    if params.distance_threshold_m.is_nan() || params.distance_threshold_m <= 0.0 {
         return Err(PerceptionError::InvalidParameter {
             name: "distance_threshold_m",
             reason: "must be > 0".into(),

@@ -228,6 +228,9 @@ fn intersect(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<(f64, 
     }
 }
 
+/// The nearest hit so far: (depth t, normal, albedo, object index or `None` for table/floor).
+type Hit = (f64, Vector3<f64>, [u8; 3], Option<usize>);
+
 struct WorldPart {
     inv: Isometry3<f64>,
     pose: Isometry3<f64>,
@@ -327,9 +330,9 @@ pub fn render(
                 (v as f64 - intrinsics.cy) / intrinsics.fy,
                 1.0,
             );
-            let d = rot * dc; // t along d is the camera-frame depth z
-                              // (t, normal, albedo, object index)
-            let mut best: Option<(f64, Vector3<f64>, [u8; 3], Option<usize>)> = None;
+            // t along d is the camera-frame depth z.
+            let d = rot * dc;
+            let mut best: Option<Hit> = None;
             if let Some((t, n)) = hit_part(&table, &eye, &d) {
                 best = Some((t, n, scene.table_color_rgb, None));
             }
