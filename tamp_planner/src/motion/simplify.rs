@@ -55,8 +55,8 @@ pub enum FirstPass {
 impl Default for SimplifyParams {
     fn default() -> Self {
         Self {
-            max_shortcut_attempts: 16,
-            max_consecutive_failures: 4,
+            max_shortcut_attempts: 8,
+            max_consecutive_failures: 3,
             min_gain_rad: 1e-3,
             seed: 0,
             first_pass: FirstPass::Greedy,
