@@ -1,0 +1,13 @@
+uint8 IDLE=0
+uint8 PLANNING=1
+uint8 TAMP=2
+uint8 WAITING_FOR_OPERATOR=3
+uint8 HUMAN=4
+uint8 POLICY=5
+uint8 LOST=6
+string<=64 robot
+uint8 phase
+string<=64 needed_action
+float64 waiting_s
+uint32 demos_completed
+uint32 episodes_completed

@@ -1,0 +1,271 @@
+//! Reading rosbag2 MCAP bag directories (ours, `ros2 bag record`'s and `rosbags`').
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use mcap::read::Options;
+
+use crate::encoder::{QOS_KEY, TYPE_HASH_KEY};
+use crate::metadata::BagMetadata;
+use crate::qos::{self, Qos};
+use crate::writer::METADATA_FILE;
+
+/// Errors of reading a bag.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The path is not a directory.
+    #[error("{0}: not a bag directory")]
+    NotADirectory(PathBuf),
+    /// `metadata.yaml` is missing (a bag whose writer was killed: run `hitl_bags reindex`).
+    #[error("{0}: no metadata.yaml (an unfinished bag? `hitl_bags reindex` rebuilds it)")]
+    MissingMetadata(PathBuf),
+    /// A file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// `metadata.yaml` does not parse.
+    #[error("{path}: invalid metadata: {source}")]
+    Metadata {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: serde_yaml::Error,
+    },
+    /// A storage plugin other than MCAP.
+    #[error("{path}: storage {storage} is not supported (only mcap)")]
+    UnsupportedStorage {
+        /// The bag.
+        path: PathBuf,
+        /// The storage identifier.
+        storage: String,
+    },
+    /// An MCAP file is corrupt or truncated.
+    #[error("{path}: corrupt MCAP: {source}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: mcap::McapError,
+    },
+    /// A channel's QoS metadata does not parse.
+    #[error("{path}: topic {topic}: invalid offered_qos_profiles: {source}")]
+    Qos {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// The cause.
+        source: serde_yaml::Error,
+    },
+}
+
+/// One message read from a bag.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BagMessage<'a> {
+    /// Topic name.
+    pub topic: String,
+    /// Type name (the channel's schema name).
+    pub type_name: String,
+    /// Receive time, ns since the epoch.
+    pub log_time_ns: u64,
+    /// Publish time, ns since the epoch.
+    pub publish_time_ns: u64,
+    /// The CDR bytes.
+    pub data: Cow<'a, [u8]>,
+}
+
+/// A topic as its MCAP channel describes it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// Topic name.
+    pub topic: String,
+    /// Type name.
+    pub type_name: String,
+    /// Schema encoding (`ros2msg`, `ros2idl`).
+    pub schema_encoding: String,
+    /// Schema data (the concatenated definition).
+    pub definition: String,
+    /// Message encoding (`cdr`).
+    pub message_encoding: String,
+    /// Offered QoS from the channel metadata.
+    pub offered_qos_profiles: Vec<Qos>,
+    /// `topic_type_hash` from the channel metadata ("" when absent).
+    pub type_hash: String,
+}
+
+impl ChannelInfo {
+    /// Describes an MCAP channel.
+    pub fn from_channel(path: &Path, ch: &mcap::Channel<'_>) -> Result<Self, ReadError> {
+        let offered_qos_profiles = qos::from_yaml(
+            ch.metadata.get(QOS_KEY).map_or("", String::as_str),
+        )
+        .map_err(|source| ReadError::Qos {
+            path: path.to_owned(),
+            topic: ch.topic.clone(),
+            source,
+        })?;
+        Ok(Self {
+            topic: ch.topic.clone(),
+            type_name: ch
+                .schema
+                .as_ref()
+                .map_or_else(String::new, |s| s.name.clone()),
+            schema_encoding: ch
+                .schema
+                .as_ref()
+                .map_or_else(String::new, |s| s.encoding.clone()),
+            definition: ch.schema.as_ref().map_or_else(String::new, |s| {
+                String::from_utf8_lossy(&s.data).into_owned()
+            }),
+            message_encoding: ch.message_encoding.clone(),
+            offered_qos_profiles,
+            type_hash: ch.metadata.get(TYPE_HASH_KEY).cloned().unwrap_or_default(),
+        })
+    }
+}
+
+/// An opened bag: its metadata and storage files (loaded in memory).
+#[derive(Debug)]
+pub struct BagReader {
+    dir: PathBuf,
+    metadata: BagMetadata,
+    files: Vec<(PathBuf, Vec<u8>)>,
+}
+
+/// Reads and parses `dir/metadata.yaml`.
+pub fn read_metadata(dir: &Path) -> Result<BagMetadata, ReadError> {
+    if !dir.is_dir() {
+        return Err(ReadError::NotADirectory(dir.to_owned()));
+    }
+    let path = dir.join(METADATA_FILE);
+    if !path.is_file() {
+        return Err(ReadError::MissingMetadata(dir.to_owned()));
+    }
+    let text = fs::read_to_string(&path).map_err(|source| ReadError::Io {
+        path: path.clone(),
+        source,
+    })?;
+    BagMetadata::from_yaml(&text).map_err(|source| ReadError::Metadata { path, source })
+}
+
+impl BagReader {
+    /// Opens a bag directory: parses `metadata.yaml` and loads every file it lists.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self, ReadError> {
+        let dir = dir.as_ref().to_owned();
+        let metadata = read_metadata(&dir)?;
+        if metadata.storage_identifier != "mcap" {
+            return Err(ReadError::UnsupportedStorage {
+                path: dir,
+                storage: metadata.storage_identifier,
+            });
+        }
+        let mut files = Vec::new();
+        for rel in &metadata.relative_file_paths {
+            // rosbag2 resolves the listed paths by file name inside the bag directory.
+            let name = Path::new(rel)
+                .file_name()
+                .map_or_else(|| rel.into(), PathBuf::from);
+            let path = dir.join(name);
+            let bytes = fs::read(&path).map_err(|source| ReadError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            files.push((path, bytes));
+        }
+        Ok(Self {
+            dir,
+            metadata,
+            files,
+        })
+    }
+
+    /// The bag directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The parsed `metadata.yaml`.
+    pub fn metadata(&self) -> &BagMetadata {
+        &self.metadata
+    }
+
+    /// The channels of every storage file (from the summary, else by a linear scan).
+    pub fn channels(&self) -> Result<Vec<ChannelInfo>, ReadError> {
+        let mut out: BTreeMap<(String, String), ChannelInfo> = BTreeMap::new();
+        for (path, bytes) in &self.files {
+            let mcap_err = |source| ReadError::Mcap {
+                path: path.clone(),
+                source,
+            };
+            match mcap::Summary::read(bytes).map_err(mcap_err)? {
+                Some(summary) => {
+                    for ch in summary.channels.values() {
+                        let info = ChannelInfo::from_channel(path, ch)?;
+                        out.entry((info.topic.clone(), info.type_name.clone()))
+                            .or_insert(info);
+                    }
+                }
+                None => {
+                    for msg in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
+                        let msg = msg.map_err(|source| ReadError::Mcap {
+                            path: path.clone(),
+                            source,
+                        })?;
+                        let info = ChannelInfo::from_channel(path, &msg.channel)?;
+                        out.entry((info.topic.clone(), info.type_name.clone()))
+                            .or_insert(info);
+                    }
+                }
+            }
+        }
+        Ok(out.into_values().collect())
+    }
+
+    /// Every message, file by file in file order (log-time order within our files).
+    pub fn messages(&self) -> impl Iterator<Item = Result<BagMessage<'static>, ReadError>> + '_ {
+        self.files.iter().flat_map(|(path, bytes)| {
+            let stream =
+                mcap::MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into());
+            let items: Box<dyn Iterator<Item = Result<BagMessage<'static>, ReadError>>> =
+                match stream {
+                    Err(source) => Box::new(std::iter::once(Err(ReadError::Mcap {
+                        path: path.clone(),
+                        source,
+                    }))),
+                    Ok(stream) => Box::new(stream.map(move |m| {
+                        let m = m.map_err(|source| ReadError::Mcap {
+                            path: path.clone(),
+                            source,
+                        })?;
+                        Ok(BagMessage {
+                            topic: m.channel.topic.clone(),
+                            type_name: m
+                                .channel
+                                .schema
+                                .as_ref()
+                                .map_or_else(String::new, |s| s.name.clone()),
+                            log_time_ns: m.log_time,
+                            publish_time_ns: m.publish_time,
+                            data: m.data,
+                        })
+                    })),
+                };
+            items
+        })
+    }
+
+    /// Messages per topic, counted by reading every message.
+    pub fn count_messages(&self) -> Result<BTreeMap<String, u64>, ReadError> {
+        let mut counts = BTreeMap::new();
+        for m in self.messages() {
+            *counts.entry(m?.topic).or_insert(0) += 1;
+        }
+        Ok(counts)
+    }
+}

@@ -1,0 +1,303 @@
+//! Rebuilding `metadata.yaml` and the MCAP summary of a bag whose writer died
+//! (what `ros2 bag reindex` does for rosbag2).
+//!
+//! Each storage file is scanned from the start; every message up to the first damaged or
+//! missing record is kept. A file without a valid summary and footer is rewritten (to a
+//! temporary file, then renamed over the original) with the recovered schemas, channels and
+//! messages and a fresh summary; a complete file is left untouched. `metadata.yaml` is then
+//! written from what the files hold, keeping `custom_data` of an existing `metadata.yaml`.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use mcap::read::Options;
+
+use crate::encoder::{EncodeError, EncoderOptions, McapEncoder, Topic, TopicId};
+use crate::metadata::{BagMetadata, FileInfo, Nanoseconds, TimePoint, TopicWithCount};
+use crate::msgdef::MessageDefinition;
+use crate::reader::{self, ChannelInfo, ReadError};
+use crate::writer::{self, WriteError, METADATA_FILE};
+
+/// Errors of reindexing.
+#[derive(Debug, thiserror::Error)]
+pub enum ReindexError {
+    /// The path is not a directory.
+    #[error("{0}: not a directory")]
+    NotADirectory(PathBuf),
+    /// No `.mcap` file in the directory.
+    #[error("{0}: no .mcap file to reindex")]
+    NoStorageFile(PathBuf),
+    /// A file operation failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file does not even start as an MCAP file.
+    #[error("{path}: not an MCAP file: {source}")]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: mcap::McapError,
+    },
+    /// Reading channel details failed.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// Re-encoding failed.
+    #[error(transparent)]
+    Encode(#[from] EncodeError),
+    /// Writing metadata failed.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+}
+
+/// What reindexing did to one storage file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FileReport {
+    /// The file.
+    pub path: PathBuf,
+    /// Whether the file already had a valid summary (then it was left as it was).
+    pub was_complete: bool,
+    /// Messages found.
+    pub messages: u64,
+    /// Why the scan stopped early, for a damaged file.
+    pub stopped_at: Option<String>,
+}
+
+/// What reindexing did to a bag.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReindexReport {
+    /// Per storage file.
+    pub files: Vec<FileReport>,
+    /// The metadata written.
+    pub metadata: BagMetadata,
+}
+
+struct Scan {
+    channels: Vec<ChannelInfo>,
+    messages: Vec<(usize, u64, u64, Vec<u8>)>,
+    stopped_at: Option<String>,
+}
+
+fn scan(path: &Path, bytes: &[u8]) -> Result<Scan, ReindexError> {
+    let stream = mcap::MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into())
+        .map_err(|source| ReindexError::NotMcap {
+            path: path.to_owned(),
+            source,
+        })?;
+    let mut channel_index: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut out = Scan {
+        channels: Vec::new(),
+        messages: Vec::new(),
+        stopped_at: None,
+    };
+    for msg in stream {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                out.stopped_at = Some(e.to_string());
+                break;
+            }
+        };
+        let idx = match channel_index.get(&msg.channel.id) {
+            Some(&i) => i,
+            None => {
+                out.channels
+                    .push(ChannelInfo::from_channel(path, &msg.channel)?);
+                channel_index.insert(msg.channel.id, out.channels.len() - 1);
+                out.channels.len() - 1
+            }
+        };
+        out.messages
+            .push((idx, msg.log_time, msg.publish_time, msg.data.into_owned()));
+    }
+    Ok(out)
+}
+
+fn is_complete(bytes: &[u8]) -> bool {
+    bytes.ends_with(mcap::MAGIC) && matches!(mcap::Summary::read(bytes), Ok(Some(_)))
+}
+
+/// Re-encodes recovered messages into a fresh MCAP file; returns its bytes and metadata.
+fn rewrite(scan: &Scan, file_name: &str) -> Result<(Vec<u8>, BagMetadata), ReindexError> {
+    let mut enc = McapEncoder::new(EncoderOptions {
+        flush_interval_ns: u64::MAX,
+        ..EncoderOptions::default()
+    })?;
+    let mut out = enc.take_output();
+    let mut ids: Vec<TopicId> = Vec::new();
+    for ch in &scan.channels {
+        let topic = Topic {
+            name: ch.topic.clone(),
+            type_name: ch.type_name.clone(),
+            offered_qos_profiles: ch.offered_qos_profiles.clone(),
+        };
+        let def = MessageDefinition {
+            type_name: ch.type_name.clone(),
+            text: ch.definition.clone(),
+            type_hash: ch.type_hash.clone(),
+        };
+        ids.push(enc.add_topic(&topic, &def)?);
+    }
+    for (idx, log, publish, data) in &scan.messages {
+        enc.write(ids[*idx], *log, *publish, data)?;
+        out.extend(enc.take_output());
+    }
+    let (rest, meta) = enc.finish(file_name, &BTreeMap::new())?;
+    out.extend(rest);
+    Ok((out, meta))
+}
+
+/// Metadata of one file's scan, without rewriting it.
+fn describe(scan: &Scan, file_name: &str) -> BagMetadata {
+    let mut m = BagMetadata::new(file_name);
+    let mut counts = vec![0u64; scan.channels.len()];
+    let (mut first, mut last) = (u64::MAX, 0u64);
+    for (idx, log, _, _) in &scan.messages {
+        counts[*idx] += 1;
+        first = first.min(*log);
+        last = last.max(*log);
+    }
+    if scan.messages.is_empty() {
+        first = 0;
+    }
+    m.message_count = scan.messages.len() as u64;
+    m.starting_time = TimePoint {
+        nanoseconds_since_epoch: first,
+    };
+    m.duration = Nanoseconds {
+        nanoseconds: last.saturating_sub(first),
+    };
+    m.files[0] = FileInfo {
+        path: file_name.into(),
+        starting_time: m.starting_time,
+        duration: m.duration,
+        message_count: m.message_count,
+    };
+    m.topics_with_message_count = scan
+        .channels
+        .iter()
+        .zip(counts)
+        .map(|(ch, message_count)| TopicWithCount {
+            topic_metadata: crate::metadata::TopicMetadata {
+                name: ch.topic.clone(),
+                type_name: ch.type_name.clone(),
+                serialization_format: ch.message_encoding.clone(),
+                offered_qos_profiles: ch.offered_qos_profiles.clone(),
+                type_description_hash: ch.type_hash.clone(),
+            },
+            message_count,
+        })
+        .collect();
+    m
+}
+
+/// Merges per-file metadata into the bag's.
+fn merge(parts: Vec<BagMetadata>) -> BagMetadata {
+    let mut bag = BagMetadata::new("");
+    bag.relative_file_paths.clear();
+    bag.files.clear();
+    let (mut first, mut last) = (u64::MAX, 0u64);
+    for part in parts {
+        if part.message_count > 0 {
+            first = first.min(part.starting_time.nanoseconds_since_epoch);
+            last = last.max(part.starting_time.nanoseconds_since_epoch + part.duration.nanoseconds);
+        }
+        bag.message_count += part.message_count;
+        bag.relative_file_paths.extend(part.relative_file_paths);
+        bag.files.extend(part.files);
+        for t in part.topics_with_message_count {
+            match bag.topics_with_message_count.iter_mut().find(|b| {
+                b.topic_metadata.name == t.topic_metadata.name
+                    && b.topic_metadata.type_name == t.topic_metadata.type_name
+            }) {
+                Some(b) => b.message_count += t.message_count,
+                None => bag.topics_with_message_count.push(t),
+            }
+        }
+    }
+    if first == u64::MAX {
+        first = 0;
+    }
+    bag.starting_time = TimePoint {
+        nanoseconds_since_epoch: first,
+    };
+    bag.duration = Nanoseconds {
+        nanoseconds: last.saturating_sub(first),
+    };
+    bag
+}
+
+/// Reindexes the bag directory `dir` (see the module docs).
+pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
+    let dir = dir.as_ref();
+    if !dir.is_dir() {
+        return Err(ReindexError::NotADirectory(dir.to_owned()));
+    }
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| ReindexError::Io { path, source }
+    };
+    let mut paths: Vec<PathBuf> = fs::read_dir(dir)
+        .map_err(io(dir))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    if paths.is_empty() {
+        return Err(ReindexError::NoStorageFile(dir.to_owned()));
+    }
+    // rosbag2 numbers split files `<name>_<n>.mcap`; order them by that number.
+    paths.sort_by_key(|p| {
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let n = stem
+            .rsplit_once('_')
+            .and_then(|(_, n)| n.parse::<u64>().ok())
+            .unwrap_or(0);
+        (n, stem)
+    });
+    let mut reports = Vec::new();
+    let mut parts = Vec::new();
+    for path in paths {
+        let bytes = fs::read(&path).map_err(io(&path))?;
+        let file_name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let complete = is_complete(&bytes);
+        let found = scan(&path, &bytes)?;
+        let meta = if complete {
+            describe(&found, &file_name)
+        } else {
+            let (new_bytes, meta) = rewrite(&found, &file_name)?;
+            let tmp = path.with_extension("mcap.reindex.tmp");
+            fs::write(&tmp, new_bytes).map_err(io(&tmp))?;
+            fs::rename(&tmp, &path).map_err(io(&path))?;
+            meta
+        };
+        reports.push(FileReport {
+            path: path.clone(),
+            was_complete: complete,
+            messages: found.messages.len() as u64,
+            stopped_at: found.stopped_at,
+        });
+        parts.push(meta);
+    }
+    let mut metadata = merge(parts);
+    if dir.join(METADATA_FILE).is_file() {
+        if let Ok(old) = reader::read_metadata(dir) {
+            metadata.custom_data = old.custom_data;
+        }
+    }
+    writer::write_metadata(dir, &metadata)?;
+    Ok(ReindexReport {
+        files: reports,
+        metadata,
+    })
+}
