@@ -69,6 +69,21 @@ fn edge_cases_are_reported_line_by_line_with_a_summary_last() {
 }
 
 #[test]
+fn mbm_joint_limits_accept_a_start_beyond_the_datasheet_limits() {
+    // Edge case 2 has joint 4 at 0.05 rad: outside the datasheet (URDF) limit −0.0698 rad,
+    // inside MotionBenchMaker's 0.0873 rad.
+    let file = problems("edge_cases.json");
+    let (code, lines, err) = run(&[&file, "--timeout-ms", "100"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(lines[2]["error"], "start_malformed");
+    assert!(lines[2]["message"].as_str().unwrap().contains("joint 3"));
+    let (code, lines, err) = run(&[&file, "--timeout-ms", "100", "--joint-limits", "mbm"]);
+    assert_eq!(code, 0, "{err}");
+    assert_ne!(lines[2]["error"], "start_malformed", "{}", lines[2]);
+    assert_eq!(lines.last().unwrap()["joint_limits"], "mbm");
+}
+
+#[test]
 fn emitted_paths_pass_an_independent_recheck() {
     let file = problems("panda_scenes.json");
     let (code, lines, err) = run(&[&file, "--set", "tabletop", "--emit-paths", "--seed", "3"]);
