@@ -413,6 +413,32 @@ impl Drop for RosNode {
     }
 }
 
+/// Runs a ros2-client discovery wait (`wait_for_service`, `wait_for_subscription`,
+/// `wait_for_publisher`, ...) made by `make`, starting it afresh every `recheck` until one
+/// completes.
+///
+/// ros2-client wakes these waits with graph events sent over bounded channels that drop events
+/// when full; under load a dropped event can leave a wait pending forever although the match
+/// has happened. A fresh wait checks the current match state first, so re-creating it on a
+/// short period makes the wait complete within `recheck` of the match. Bound the whole wait
+/// with a deadline of your own.
+pub async fn recheck_until<F, Fut>(mut make: F, recheck: std::time::Duration)
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = ()>,
+{
+    loop {
+        let wait = std::pin::pin!(make());
+        let tick = smol::Timer::after(recheck);
+        if let futures::future::Either::Left(((), _)) = futures::future::select(wait, tick).await {
+            return;
+        }
+    }
+}
+
+/// How often the fixtures and tools re-check a discovery wait (see [`recheck_until`]).
+pub const DISCOVERY_RECHECK: std::time::Duration = std::time::Duration::from_millis(100);
+
 /// The crates whose logs `--disable-external-lib-logs` silences (and that log at warn and above
 /// unless a `--log-level` rule names them).
 pub const EXTERNAL_LOG_TARGETS: [&str; 3] = ["rustdds", "ros2_client", "mio"];

@@ -16,7 +16,8 @@ use tests::{
     process::{Finished, NodeProcess},
 };
 
-/// The longest any single wait may take (discovery on loopback takes milliseconds).
+/// The longest any single wait may take (discovery on loopback takes milliseconds; the nodes'
+/// own `timeout_s` are shorter, 20 s, so that they report what they were waiting for first).
 const STEP: Duration = Duration::from_secs(30);
 
 fn isolate() {
@@ -61,7 +62,7 @@ fn pub_sub_between_processes_is_reliable_and_loses_no_first_sample() {
         "-p",
         "qos_depth:=50",
         "-p",
-        "timeout_s:=30",
+        "timeout_s:=20",
     ];
     let mut echo_args = vec![
         "echo",
@@ -89,7 +90,7 @@ fn pub_sub_between_processes_is_reliable_and_loses_no_first_sample() {
         "-p",
         "stamp_now:=true",
         "-p",
-        "linger_s:=30",
+        "linger_s:=10",
     ];
     pub_args.extend(qos);
     let publisher = topic_tool("pub", &pub_args, &[]);
@@ -145,7 +146,7 @@ fn transient_local_status_reaches_a_late_subscriber() {
         "-r",
         "__ns:=/robot_0",
         "-p",
-        "linger_s:=30",
+        "linger_s:=10",
     ];
     pub_args.extend(latched);
     let mut publisher = topic_tool("pub", &pub_args, &[]);
@@ -160,7 +161,7 @@ fn transient_local_status_reaches_a_late_subscriber() {
         "1",
         "--ros-args",
         "-p",
-        "timeout_s:=30",
+        "timeout_s:=20",
     ];
     echo_args.extend(latched);
     let echoed = topic_tool("echo", &echo_args, &[]).finish(STEP);
@@ -214,7 +215,7 @@ fn namespace_node_name_and_remaps_change_the_dds_topic() {
             "-p",
             "wait_subscribers:=1",
             "-p",
-            "timeout_s:=30",
+            "timeout_s:=20",
         ],
         &[],
     );
@@ -233,7 +234,7 @@ fn namespace_node_name_and_remaps_change_the_dds_topic() {
             "-p",
             "wait_subscribers:=1",
             "-p",
-            "timeout_s:=30",
+            "timeout_s:=20",
         ],
         &[],
     );
@@ -254,7 +255,7 @@ fn namespace_node_name_and_remaps_change_the_dds_topic() {
             "-p",
             "wait_subscribers:=1",
             "-p",
-            "timeout_s:=30",
+            "timeout_s:=20",
         ],
         &[],
     );
@@ -334,7 +335,7 @@ fn ros_domain_id_separates_participants() {
             "1",
             "--ros-args",
             "-p",
-            "timeout_s:=30",
+            "timeout_s:=20",
         ],
         &[("ROS_DOMAIN_ID", "7")],
     );
@@ -383,7 +384,7 @@ fn ros_domain_id_separates_participants() {
             "-p",
             "wait_subscribers:=1",
             "-p",
-            "timeout_s:=30",
+            "timeout_s:=20",
         ],
         &[("ROS_DOMAIN_ID", "7")],
     );

@@ -21,7 +21,7 @@ use anyhow::{anyhow, bail, Context as _, Result};
 use futures::{FutureExt as _, StreamExt as _};
 use hitl_ros::{
     config::{self, NodeConfig, NodeSpec, Startup},
-    node::{from_ros_value, init_logging, to_ros_value, RosNode},
+    node::{from_ros_value, init_logging, recheck_until, to_ros_value, RosNode, DISCOVERY_RECHECK},
     params::{ParamDecl, ParamValue},
     qos, testing,
 };
@@ -47,7 +47,7 @@ enum Done {
 }
 
 fn timeout_param() -> ParamDecl {
-    ParamDecl::double("timeout_s", 30.0)
+    ParamDecl::double("timeout_s", 20.0)
         .units("s")
         .range_f64(0.1, 3600.0)
         .describe("Give up (exit 3) after this long.")
@@ -156,7 +156,7 @@ fn reset_client(mut node: RosNode) -> Result<Done> {
     let mut timer = deadline(node.config())?;
     smol::block_on(async {
         futures::select! {
-            () = client.wait_for_service(node.node()).fuse() => {}
+            () = recheck_until(|| client.wait_for_service(node.node()), DISCOVERY_RECHECK).fuse() => {}
             _ = timer => return Ok(Done::TimedOut("the service did not appear".into())),
         }
         futures::select! {
@@ -183,9 +183,10 @@ fn episode_server(mut node: RosNode, stop: &Receiver<()>) -> Result<Done> {
     eprintln!("ready: serving {}", node.resolve("run_episode")?);
     // Feedback is volatile: take goals only once a client's feedback subscription has matched,
     // so the first feedback message has a reader.
+    let feedback = &*server.feedback_publisher();
     let matched = smol::block_on(async {
         futures::select! {
-            () = server.feedback_publisher().wait_for_subscription(node.node()).fuse() => true,
+            () = recheck_until(|| feedback.wait_for_subscription(node.node()), DISCOVERY_RECHECK).fuse() => true,
             _ = timer => false,
             _ = stop => false,
         }
@@ -272,20 +273,34 @@ fn episode_client(mut node: RosNode) -> Result<Done> {
     smol::block_on(async {
         let ready = async {
             futures::join!(
-                client.goal_client().wait_for_service(n),
-                client.result_client().wait_for_service(n),
-                client.feedback_subscription().wait_for_publisher(n),
+                recheck_until(
+                    || client.goal_client().wait_for_service(n),
+                    DISCOVERY_RECHECK
+                ),
+                recheck_until(
+                    || client.result_client().wait_for_service(n),
+                    DISCOVERY_RECHECK
+                ),
+                recheck_until(
+                    || client.feedback_subscription().wait_for_publisher(n),
+                    DISCOVERY_RECHECK
+                ),
             )
         };
         futures::select! {
             _ = ready.fuse() => {}
             _ = timer => return Ok(Done::TimedOut("the action server did not appear".into())),
         }
+        eprintln!("progress: action server found; sending the goal");
         let (goal_id, response) = futures::select! {
             sent = client.async_send_goal(goal).fuse() => sent.map_err(|e| anyhow!("sending the goal: {e:?}"))?,
             _ = timer => return Ok(Done::TimedOut("no goal response".into())),
         };
         print(&json!({ "accepted": response.accepted }));
+        eprintln!(
+            "progress: goal answered (accepted: {}); waiting for feedback and result",
+            response.accepted
+        );
         if !response.accepted {
             return Ok(Done::Ok);
         }
@@ -366,7 +381,12 @@ fn param_client(mut node: RosNode) -> Result<Done> {
     let mut timer = deadline(node.config())?;
     let n = node.node();
     smol::block_on(async {
-        let ready = async { futures::join!(set.wait_for_service(n), get.wait_for_service(n)) };
+        let ready = async {
+            futures::join!(
+                recheck_until(|| set.wait_for_service(n), DISCOVERY_RECHECK),
+                recheck_until(|| get.wait_for_service(n), DISCOVERY_RECHECK),
+            )
+        };
         futures::select! {
             _ = ready.fuse() => {}
             _ = timer => return Ok(Done::TimedOut(format!("{target}'s parameter services did not appear"))),
