@@ -6,7 +6,8 @@
 //! tests run in parallel without crosstalk and never touch a real network. Every wait has a
 //! deadline ([`STEP`]); nextest's slow-timeout (`.config/nextest.toml`) bounds each test too.
 //! Run them with `scripts/netns-run cargo nextest run -p tests` (after
-//! `cargo build -p hitl_ros`, which builds `hitl_topic`).
+//! `cargo build -p hitl_ros`, which builds `hitl_topic`); since every test makes its own
+//! namespace they stay isolated even when started without `scripts/netns-run` (as root).
 
 use std::{path::PathBuf, time::Duration};
 
