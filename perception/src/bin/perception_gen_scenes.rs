@@ -4,15 +4,15 @@
 //! perception_gen_scenes --out DIR [--tasks square,stack_three,coffee] [--seeds N | --seed-range A..B]
 //!                       [--width 640] [--height 480] [--noiseless]
 //! ```
-//! Writes `DIR/models.json` (+ one PLY per model, all tasks' models) and
-//! `DIR/<task>_<seed>.json` + `.ply` per scene.
+//! Writes `DIR/models.json` (+ one PLY per model, all tasks' models), `DIR/models_<task>.json`
+//! (the same PLYs, one task's models) and `DIR/<task>_<seed>.json` + `.ply` per scene.
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use perception::model::save_models_json;
 use perception::render::DepthNoise;
-use perception::synth::{all_models, generate, Task};
+use perception::synth::{all_models, generate, task_models, Task};
 
 fn main() -> Result<()> {
     let mut out: Option<PathBuf> = None;
@@ -50,6 +50,9 @@ fn main() -> Result<()> {
     let out = out.context("--out DIR is required")?;
     let models_path = save_models_json(&all_models(), &out, "models.json")?;
     eprintln!("wrote {}", models_path.display());
+    for task in Task::ALL {
+        save_models_json(&task_models(task), &out, &format!("models_{}.json", task.name()))?;
+    }
     for task in tasks {
         for &seed in &seeds {
             let path = generate(task, seed, width, height).write(&out, &noise)?;
