@@ -51,7 +51,11 @@ fn main() -> Result<()> {
     let models_path = save_models_json(&all_models(), &out, "models.json")?;
     eprintln!("wrote {}", models_path.display());
     for task in Task::ALL {
-        save_models_json(&task_models(task), &out, &format!("models_{}.json", task.name()))?;
+        save_models_json(
+            &task_models(task),
+            &out,
+            &format!("models_{}.json", task.name()),
+        )?;
     }
     for task in tasks {
         for &seed in &seeds {
