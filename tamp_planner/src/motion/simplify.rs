@@ -9,7 +9,8 @@
 //!    if the straight line between them is valid, replace the stretch between them. Stops
 //!    after `max_shortcut_attempts` attempts or `max_consecutive_failures` failures in a row.
 //! 3. **Greedy**: from the start, jump to the farthest waypoint reachable by a valid straight
-//!    line, repeatedly.
+//!    line, repeatedly (skipped when the first pass was greedy and no shortcut was applied,
+//!    since it would repeat the same checks on the same path).
 //!
 //! The start and the goal are never moved.
 //!
@@ -156,7 +157,11 @@ pub fn simplify_path<C: ValidityChecker + ?Sized>(
         // Waypoints i+1 ..= j are replaced by p1, p2.
         path.splice(i + 1..=j, [p1, p2]);
     }
-    greedy(checker, path, edge);
+    // After a greedy first pass with no shortcut applied, the path is unchanged and a second
+    // greedy pass would only repeat the same (failing) checks.
+    if stats.shortcuts_applied > 0 || params.first_pass != FirstPass::Greedy {
+        greedy(checker, path, edge);
+    }
     stats.waypoints_after = path.len();
     stats.length_after_rad = path_length(path);
     stats.collision_checks = checker.checks() - checks0;
