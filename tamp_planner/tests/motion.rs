@@ -357,3 +357,73 @@ fn planned_paths_time_within_the_panda_limits() {
         }
     }
 }
+
+/// The checker takes the world as it is, held object included: plans with a cube in the hand
+/// stay clear of the scene with the cube.
+#[test]
+fn paths_with_a_held_object_are_collision_free_with_it() {
+    use hitl_core::collision::ObjectKind;
+    use hitl_core::geometry::Shape;
+    use hitl_core::panda;
+    use hitl_core::se3::Pose;
+    let s = setup();
+    let f = load("panda_scenes.json");
+    let mut tested = 0;
+    for p in &f
+        .sets
+        .iter()
+        .find(|x| x.name == "tabletop")
+        .unwrap()
+        .problems
+    {
+        let mut world = build_world(s.robot.clone(), &p.obstacles).unwrap();
+        let cube = world
+            .add_object(
+                "held_cube",
+                ObjectKind::Movable,
+                Pose::identity(),
+                vec![(
+                    Pose::identity(),
+                    Shape::Cuboid {
+                        half_extents_m: nalgebra::Vector3::new(0.02, 0.02, 0.02),
+                    },
+                )],
+            )
+            .unwrap();
+        let touch = [
+            panda::HAND_LINK,
+            panda::FINGER_LINKS[0],
+            panda::FINGER_LINKS[1],
+        ];
+        world
+            .attach(cube, panda::TCP_LINK, Pose::identity(), &touch, 0.005, 512)
+            .unwrap();
+        let mut checker = s.checker(&world, 0.0).unwrap();
+        if !checker.is_valid(&p.start) || !p.goals.iter().any(|g| checker.is_valid(g)) {
+            continue; // the cube hits the scene at the start or at every goal
+        }
+        let mut planner = RrtConnect::new(s.bounds, iteration_budget(p.index)).unwrap();
+        let r = plan_and_simplify(
+            &mut planner,
+            &mut checker,
+            &p.start,
+            &p.goals,
+            &SimplifyParams::default(),
+        )
+        .unwrap_or_else(|e| panic!("tabletop/{} holding a cube: {e}", p.index));
+        let mut verifier = s.checker(&world, 0.0).unwrap();
+        assert!(
+            path_valid(&mut verifier, &r.path, RECHECK_RAD),
+            "tabletop/{} holding a cube",
+            p.index
+        );
+        tested += 1;
+        if tested == 10 {
+            break;
+        }
+    }
+    assert!(
+        tested >= 5,
+        "only {tested} problems are valid with the cube"
+    );
+}
