@@ -235,7 +235,8 @@ pub fn path_valid<C: ValidityChecker + ?Sized>(
 /// changing what counts as a collision. Near the problem's own start and goals (its
 /// *terminals*, which only need to be collision-free) the required clearance ramps up
 /// linearly from 0 at the terminal to `clearance_m` at `taper_rad` away, so that a start or
-/// goal in near-contact (a pre-grasp) can still be left and reached.
+/// goal in near-contact (a pre-grasp) can still be left and reached. Each check measures the
+/// distance to every terminal, so its cost grows (slightly) with the number of goals.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EdgeCheck {
     /// Spacing of checked configurations along an edge, radians.
