@@ -110,7 +110,7 @@ def colcon(ws: Path, *args: str, timeout_s: float) -> subprocess.CompletedProces
 
 
 def test_colcon_identifies_every_package_as_ament(colcon_ws: Path):
-    res = colcon(colcon_ws, "list", "--base-paths", "src", timeout_s=120)
+    res = colcon(colcon_ws, "list", timeout_s=120)
     assert res.returncode == 0, res.stderr
     types = {}
     for line in res.stdout.splitlines():
@@ -131,7 +131,9 @@ def test_colcon_identifies_every_package_as_ament(colcon_ws: Path):
 
 
 def test_colcon_build_installs_nodes_where_ros2_run_looks(colcon_ws: Path):
-    args = ["build", "--base-paths", "src"]
+    # No --base-paths: it takes any number of values and would swallow the options after it;
+    # the default (the workspace root) finds src/, and build/, install/, log/ carry COLCON_IGNORE.
+    args = ["build"]
     if not ros_installed():
         args += ["--packages-skip", *sorted(ROSIDL_PACKAGES)]
     res = colcon(colcon_ws, *args, timeout_s=BUILD_TIMEOUT_S)
