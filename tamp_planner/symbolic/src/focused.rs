@@ -11,12 +11,12 @@
 //! are never evaluated, and instances that depend on them are deferred: the plan marks the
 //! actions that wait for replanning.
 
-use std::collections::{HashMap, HashSet};
+use crate::fxhash::{FxMap, FxSet};
 use std::fmt;
 use std::time::Instant;
 
 use crate::error::PlanError;
-use crate::ground::ground;
+use crate::ground::ground_keys;
 use crate::pddl::{Domain, GroundAtom, Literal, Problem, Stream, Term};
 use crate::search::{search, SearchConfig, SearchOutcome};
 
@@ -276,10 +276,11 @@ struct InstanceState {
     test_passed: bool,
 }
 
-type FactKey = (String, Vec<usize>);
+/// A fact: (index in [`Domain::predicates`], object ids).
+type FactKey = (u32, Vec<usize>);
 
 /// Optimistic facts: complexity and producing optimistic instance.
-type OptFacts = HashMap<FactKey, (u32, Option<usize>)>;
+type OptFacts = FxMap<FactKey, (u32, Option<usize>)>;
 
 struct OptInstance {
     stream: usize,
@@ -317,11 +318,11 @@ struct Planner<'a, V> {
     start: Instant,
     objs: Vec<Obj<V>>,
     obj_type: Vec<String>,
-    by_name: HashMap<String, usize>,
+    by_name: FxMap<String, usize>,
     /// Real facts (initial and certified) with their complexity.
-    facts: HashMap<FactKey, u32>,
+    facts: FxMap<FactKey, u32>,
     fact_order: Vec<FactKey>,
-    instances: HashMap<(usize, Vec<usize>), InstanceState>,
+    instances: FxMap<(usize, Vec<usize>), InstanceState>,
     stats: PlanStats,
     /// Serial number for object labels.
     serial: u64,
@@ -329,7 +330,9 @@ struct Planner<'a, V> {
     search_effort_s: f64,
     /// Estimated sampling effort so far, seconds.
     sampling_effort_s: f64,
-    stream_preds: HashSet<String>,
+    stream_preds: FxSet<String>,
+    /// Predicate name → index in [`Domain::predicates`].
+    pred_ids: FxMap<String, u32>,
 }
 
 impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
@@ -340,11 +343,18 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
             start: Instant::now(),
             objs: Vec::new(),
             obj_type: Vec::new(),
-            by_name: HashMap::new(),
-            facts: HashMap::new(),
+            by_name: FxMap::default(),
+            facts: FxMap::default(),
             fact_order: Vec::new(),
-            instances: HashMap::new(),
+            instances: FxMap::default(),
             stats: PlanStats::default(),
+            pred_ids: tp
+                .domain
+                .predicates
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (p.name.clone(), i as u32))
+                .collect(),
             serial: 0,
             search_effort_s: 0.0,
             sampling_effort_s: 0.0,
@@ -371,7 +381,8 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                         })
                     })
                     .collect::<Result<Vec<_>, _>>()?;
-            p.add_fact((a.predicate.clone(), args), 0);
+            let pid = p.pred_ids[&a.predicate];
+            p.add_fact((pid, args), 0);
         }
         let fluent = tp.domain.fluent_predicates();
         for s in tp.streams {
@@ -425,24 +436,15 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
             let (opt, opt_facts, opt_order) = self.instantiate(k);
             self.stats.optimistic_instances = opt.len();
             // Ground over named, real and optimistic objects.
-            let objects: Vec<(String, String)> = self
-                .objs
+            let names: Vec<String> = self.objs.iter().map(|o| o.label().to_string()).collect();
+            let types: Vec<&str> = self.obj_type.iter().map(String::as_str).collect();
+            let init: Vec<(u32, Vec<u32>)> = self
+                .fact_order
                 .iter()
-                .zip(&self.obj_type)
-                .map(|(o, t)| (o.label().to_string(), t.clone()))
+                .chain(&opt_order)
+                .map(|(p, args)| (*p, args.iter().map(|&o| o as u32).collect()))
                 .collect();
-            let mut init: Vec<GroundAtom> =
-                Vec::with_capacity(self.fact_order.len() + opt_facts.len());
-            for (p, args) in self.fact_order.iter().chain(&opt_order) {
-                init.push(GroundAtom {
-                    predicate: p.clone(),
-                    args: args
-                        .iter()
-                        .map(|&o| self.objs[o].label().to_string())
-                        .collect(),
-                });
-            }
-            let task = ground(self.tp.domain, &objects, &init, &self.tp.problem.goal)
+            let task = ground_keys(self.tp.domain, names, &types, init, &self.tp.problem.goal)
                 .map_err(|e| PlanError::Invalid(e.to_string()))?;
             self.stats.ground_actions = task.actions.len();
             let (outcome, sstats) = search(&task, &self.cfg.search, Some(deadline));
@@ -500,14 +502,16 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                             Term::Const(c) => self.by_name[c],
                         })
                         .collect();
-                    if let Some(&(_, Some(prod))) = opt_facts.get(&(a.predicate.clone(), args)) {
+                    if let Some(&(_, Some(prod))) =
+                        opt_facts.get(&(self.pred_ids[&a.predicate], args))
+                    {
                         collect(prod, &opt, &mut mark, &mut needed);
                     }
                 }
             }
             needed.sort_unstable();
             // Evaluate along the skeleton.
-            let mut bind: HashMap<usize, usize> = HashMap::new();
+            let mut bind: FxMap<usize, usize> = FxMap::default();
             let mut failed = false;
             for &ii in &needed {
                 let inst = &opt[ii];
@@ -581,7 +585,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                         if stream.is_test() {
                             st.test_passed = true;
                         }
-                        let mut full: HashMap<&str, usize> = HashMap::new();
+                        let mut full: FxMap<&str, usize> = FxMap::default();
                         for (v, &o) in stream.inputs.iter().zip(&inputs) {
                             full.insert(v, o);
                         }
@@ -603,7 +607,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                                     Term::Const(c) => self.by_name[c],
                                 })
                                 .collect();
-                            self.add_fact((a.predicate.clone(), args), complexity);
+                            self.add_fact((self.pred_ids[&a.predicate], args), complexity);
                         }
                     }
                     StreamResult::Failure => {
@@ -704,7 +708,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
     /// (facts refer to real objects by index, so those must not move: real objects made in
     /// this iteration are moved down and their facts renumbered).
     fn compact_optimistic(&mut self, n: usize) {
-        let mut remap: HashMap<usize, usize> = HashMap::new();
+        let mut remap: FxMap<usize, usize> = FxMap::default();
         let mut kept = Vec::new();
         for (i, o) in self.objs.drain(n..).enumerate() {
             if let Obj::Real { .. } = o {
@@ -805,7 +809,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                             stream.outputs.len()
                         )));
                     }
-                    let mut full: HashMap<&str, usize> = stream
+                    let mut full: FxMap<&str, usize> = stream
                         .inputs
                         .iter()
                         .map(String::as_str)
@@ -827,7 +831,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                                 Term::Const(c) => self.by_name[c],
                             })
                             .collect();
-                        self.add_fact((a.predicate.clone(), args), complexity);
+                        self.add_fact((self.pred_ids[&a.predicate], args), complexity);
                     }
                 }
                 StreamResult::Failure => self.stats.failed_calls += 1,
@@ -839,7 +843,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
 
     fn input_complexity(&self, stream: usize, inputs: &[usize]) -> u32 {
         let s = &self.tp.streams[stream];
-        let map: HashMap<&str, usize> = s
+        let map: FxMap<&str, usize> = s
             .inputs
             .iter()
             .map(String::as_str)
@@ -857,7 +861,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                     })
                     .collect();
                 self.facts
-                    .get(&(a.predicate.clone(), args))
+                    .get(&(self.pred_ids[&a.predicate], args))
                     .copied()
                     .unwrap_or(0)
             })
@@ -869,26 +873,34 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
     /// facts (with complexity and producing instance; real facts are not repeated). Creates
     /// optimistic objects at the end of `self.objs`.
     fn instantiate(&mut self, k: u32) -> (Vec<OptInstance>, OptFacts, Vec<FactKey>) {
-        let mut all: HashMap<FactKey, (u32, Option<usize>)> = self
+        let mut all: FxMap<FactKey, (u32, Option<usize>)> = self
             .facts
             .iter()
             .map(|(f, &c)| (f.clone(), (c, None)))
             .collect();
-        let mut by_pred: HashMap<String, Vec<Vec<usize>>> = HashMap::new();
+        let mut by_pred: Vec<Vec<Vec<usize>>> = vec![Vec::new(); self.tp.domain.predicates.len()];
         for (p, a) in &self.fact_order {
-            by_pred.entry(p.clone()).or_default().push(a.clone());
+            by_pred[*p as usize].push(a.clone());
         }
-        let mut opt_facts: HashMap<FactKey, (u32, Option<usize>)> = HashMap::new();
+        let mut opt_facts: FxMap<FactKey, (u32, Option<usize>)> = FxMap::default();
         let mut opt_order: Vec<FactKey> = Vec::new();
         let mut opt_serial = 0u64;
         let mut insts: Vec<OptInstance> = Vec::new();
-        let mut seen: HashSet<(usize, Vec<usize>)> = HashSet::new();
+        let mut seen: FxSet<(usize, Vec<usize>)> = FxSet::default();
         loop {
             let mut created = Vec::new();
             for (si, s) in self.tp.streams.iter().enumerate() {
                 let mut tuples = Vec::new();
-                let mut b: HashMap<&str, usize> = HashMap::new();
-                join_stream(s, 0, &by_pred, &self.by_name, &mut b, &mut tuples);
+                let mut b: FxMap<&str, usize> = FxMap::default();
+                join_stream(
+                    s,
+                    0,
+                    &by_pred,
+                    &self.pred_ids,
+                    &self.by_name,
+                    &mut b,
+                    &mut tuples,
+                );
                 for inputs in tuples {
                     if !seen.insert((si, inputs.clone())) {
                         continue;
@@ -908,7 +920,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                         continue;
                     }
                     // Complexity: the highest complexity of the domain facts + 1 + calls so far.
-                    let map: HashMap<&str, usize> = s
+                    let map: FxMap<&str, usize> = s
                         .inputs
                         .iter()
                         .map(String::as_str)
@@ -925,7 +937,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                                 Term::Const(c) => self.by_name[c],
                             })
                             .collect();
-                        if let Some(&(c, p)) = all.get(&(a.predicate.clone(), args)) {
+                        if let Some(&(c, p)) = all.get(&(self.pred_ids[&a.predicate], args)) {
                             c_in = c_in.max(c);
                             producers.extend(p);
                         }
@@ -943,7 +955,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
             for (si, inputs, c, producers) in created {
                 let s = &self.tp.streams[si];
                 let id = insts.len();
-                let mut full: HashMap<&str, usize> = s
+                let mut full: FxMap<&str, usize> = s
                     .inputs
                     .iter()
                     .map(String::as_str)
@@ -966,15 +978,12 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                             Term::Const(cn) => self.by_name[cn],
                         })
                         .collect();
-                    let key = (a.predicate.clone(), args);
+                    let key = (self.pred_ids[&a.predicate], args);
                     if all.get(&key).is_some_and(|&(old, _)| old <= c) {
                         continue;
                     }
                     if !all.contains_key(&key) {
-                        by_pred
-                            .entry(key.0.clone())
-                            .or_default()
-                            .push(key.1.clone());
+                        by_pred[key.0 as usize].push(key.1.clone());
                     }
                     all.insert(key.clone(), (c, Some(id)));
                     if opt_facts.insert(key.clone(), (c, Some(id))).is_none() {
@@ -1009,18 +1018,17 @@ fn collect(i: usize, opt: &[OptInstance], mark: &mut [bool], out: &mut Vec<usize
 fn join_stream<'s>(
     s: &'s Stream,
     i: usize,
-    rel: &HashMap<String, Vec<Vec<usize>>>,
-    names: &HashMap<String, usize>,
-    b: &mut HashMap<&'s str, usize>,
+    rel: &[Vec<Vec<usize>>],
+    pred_ids: &FxMap<String, u32>,
+    names: &FxMap<String, usize>,
+    b: &mut FxMap<&'s str, usize>,
     out: &mut Vec<Vec<usize>>,
 ) {
     let Some(a) = s.domain.get(i) else {
         out.push(s.inputs.iter().map(|v| b[v.as_str()]).collect());
         return;
     };
-    let Some(tuples) = rel.get(&a.predicate) else {
-        return;
-    };
+    let tuples = &rel[pred_ids[&a.predicate] as usize];
     't: for t in tuples {
         let mut set: Vec<&str> = Vec::new();
         for (term, &o) in a.args.iter().zip(t) {
@@ -1042,7 +1050,7 @@ fn join_stream<'s>(
                 continue 't;
             }
         }
-        join_stream(s, i + 1, rel, names, b, out);
+        join_stream(s, i + 1, rel, pred_ids, names, b, out);
         for v in set {
             b.remove(v);
         }
@@ -1076,7 +1084,7 @@ pub fn simulate<V>(
     solution: &Solution<V>,
 ) -> Result<(), SimulationError> {
     let fluent = domain.fluent_predicates();
-    let mut state: HashSet<GroundAtom> = problem
+    let mut state: FxSet<GroundAtom> = problem
         .init
         .iter()
         .filter(|a| fluent.contains(&a.predicate))

@@ -6,7 +6,7 @@
 //! so large object sets with few applicable combinations stay cheap. Static predicates (that no
 //! action changes) are evaluated here and vanish from the task.
 
-use std::collections::{HashMap, HashSet};
+use crate::fxhash::{FxMap, FxSet};
 
 use crate::pddl::{Action, Domain, GroundAtom, Literal, Term};
 
@@ -89,7 +89,7 @@ pub fn ground(
     init: &[GroundAtom],
     goal: &[Literal],
 ) -> Result<Task, UnknownObject> {
-    let mut obj_id: HashMap<&str, u32> = HashMap::new();
+    let mut obj_id: FxMap<&str, u32> = FxMap::default();
     let mut obj_names = Vec::new();
     let mut obj_types = Vec::new();
     for (n, t) in domain.constants.iter().chain(objects) {
@@ -99,8 +99,49 @@ pub fn ground(
             obj_types.push(t.as_str());
         }
     }
+    let pred_id: FxMap<&str, u32> = domain
+        .predicates
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (p.name.as_str(), i as u32))
+        .collect();
+    let mut init_keys = Vec::with_capacity(init.len());
+    for a in init {
+        let Some(&p) = pred_id.get(a.predicate.as_str()) else {
+            continue;
+        };
+        let args = a
+            .args
+            .iter()
+            .map(|s| {
+                obj_id
+                    .get(s.as_str())
+                    .copied()
+                    .ok_or_else(|| UnknownObject(s.to_string()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        init_keys.push((p, args));
+    }
+    ground_keys(domain, obj_names, &obj_types, init_keys, goal)
+}
+
+/// [`ground`] on interned input: object names and types by id (domain constants first, names
+/// unique) and initial atoms as (index in [`Domain::predicates`], object ids).
+pub(crate) fn ground_keys(
+    domain: &Domain,
+    obj_names: Vec<String>,
+    obj_types: &[&str],
+    init_keys: Vec<(u32, Vec<u32>)>,
+    goal: &[Literal],
+) -> Result<Task, UnknownObject> {
+    let obj_id: FxMap<&str, u32> = obj_names
+        .iter()
+        .enumerate()
+        .rev()
+        .map(|(i, n)| (n.as_str(), i as u32))
+        .collect();
     let pred_names: Vec<&str> = domain.predicates.iter().map(|p| p.name.as_str()).collect();
-    let pred_id: HashMap<&str, u32> = pred_names
+    let pred_id: FxMap<&str, u32> = pred_names
         .iter()
         .enumerate()
         .map(|(i, p)| (*p, i as u32))
@@ -116,23 +157,13 @@ pub fn ground(
 
     // Reachable atoms per predicate.
     let mut rel: Vec<Vec<Vec<u32>>> = vec![Vec::new(); pred_names.len()];
-    let mut known: HashSet<Key> = HashSet::new();
-    let mut init_keys = Vec::new();
-    for a in init {
-        let Some(&p) = pred_id.get(a.predicate.as_str()) else {
-            continue;
-        };
-        let args = a
-            .args
-            .iter()
-            .map(|s| resolve(s))
-            .collect::<Result<Vec<_>, _>>()?;
-        if known.insert((p, args.clone())) {
-            rel[p as usize].push(args.clone());
+    let mut known: FxSet<Key> = FxSet::default();
+    for (p, args) in &init_keys {
+        if known.insert((*p, args.clone())) {
+            rel[*p as usize].push(args.clone());
         }
-        init_keys.push((p, args));
     }
-    let static_true: HashSet<Key> = known
+    let static_true: FxSet<Key> = known
         .iter()
         .filter(|(p, _)| !is_fluent[*p as usize])
         .cloned()
@@ -179,13 +210,26 @@ pub fn ground(
     };
 
     let mut instances: Vec<(usize, Vec<u32>)> = Vec::new();
-    let mut seen: HashSet<(usize, Vec<u32>)> = HashSet::new();
+    let mut seen: FxSet<(usize, Vec<u32>)> = FxSet::default();
     loop {
         let mut new_atoms: Vec<Key> = Vec::new();
+        // Index of this pass: (predicate, position, object) → tuples.
+        let mut index: FxMap<(u32, usize, u32), Vec<u32>> = FxMap::default();
+        for (p, tuples) in rel.iter().enumerate() {
+            for (ti, t) in tuples.iter().enumerate() {
+                for (pos, &o) in t.iter().enumerate() {
+                    index.entry((p as u32, pos, o)).or_default().push(ti as u32);
+                }
+            }
+        }
+        let idx = Index {
+            rel: &rel,
+            index: &index,
+        };
         for (si, s) in schemas.iter().enumerate() {
             let mut bindings = Vec::new();
             let mut b = vec![u32::MAX; s.action.params.len()];
-            join(&s.pos, 0, &rel, &mut b, &mut bindings);
+            join(&s.pos, 0, &idx, &mut b, &mut bindings);
             for b in bindings {
                 // Enumerate free parameters over typed objects.
                 let mut full = vec![b];
@@ -257,7 +301,7 @@ pub fn ground(
     }
 
     // Fluent fact ids: every reachable fluent atom.
-    let mut fact_id: HashMap<Key, u32> = HashMap::new();
+    let mut fact_id: FxMap<Key, u32> = FxMap::default();
     let mut facts = Vec::new();
     let mut id_of = |k: Key, facts: &mut Vec<(String, Vec<u32>)>| -> u32 {
         *fact_id.entry(k.clone()).or_insert_with(|| {
@@ -373,11 +417,18 @@ pub fn ground(
     })
 }
 
-/// Nested-loop join of the precondition atoms `pos[i..]` against the reachable relations.
+/// Reachable atoms of one pass with a (predicate, position, object) index.
+struct Index<'a> {
+    rel: &'a [Vec<Vec<u32>>],
+    index: &'a FxMap<(u32, usize, u32), Vec<u32>>,
+}
+
+/// Index-nested-loop join of the precondition atoms `pos[i..]` against the reachable atoms:
+/// an atom with a bound argument only visits the tuples that have that object there.
 fn join(
     pos: &[(u32, Vec<Result<usize, u32>>)],
     i: usize,
-    rel: &[Vec<Vec<u32>>],
+    idx: &Index<'_>,
     binding: &mut Vec<u32>,
     out: &mut Vec<Vec<u32>>,
 ) {
@@ -385,31 +436,39 @@ fn join(
         out.push(binding.clone());
         return;
     };
-    'tuples: for tuple in &rel[*p as usize] {
-        let mut set = Vec::new();
+    let all = &idx.rel[*p as usize];
+    let key = args.iter().enumerate().find_map(|(k, a)| match *a {
+        Err(c) => Some((k, c)),
+        Ok(v) if binding[v] != u32::MAX => Some((k, binding[v])),
+        Ok(_) => None,
+    });
+    let candidates: Box<dyn Iterator<Item = &Vec<u32>>> = match key {
+        Some((k, o)) => match idx.index.get(&(*p, k, o)) {
+            Some(list) => Box::new(list.iter().map(|&t| &all[t as usize])),
+            None => return,
+        },
+        None => Box::new(all.iter()),
+    };
+    'tuples: for tuple in candidates {
+        let mut set: Vec<usize> = Vec::new();
         for (a, &o) in args.iter().zip(tuple) {
-            match *a {
-                Err(c) if c != o => {
-                    for &s in &set {
-                        binding[s] = u32::MAX;
-                    }
-                    continue 'tuples;
-                }
-                Err(_) => {}
+            let ok = match *a {
+                Err(c) => c == o,
                 Ok(v) if binding[v] == u32::MAX => {
                     binding[v] = o;
                     set.push(v);
+                    true
                 }
-                Ok(v) if binding[v] != o => {
-                    for &s in &set {
-                        binding[s] = u32::MAX;
-                    }
-                    continue 'tuples;
+                Ok(v) => binding[v] == o,
+            };
+            if !ok {
+                for &s in &set {
+                    binding[s] = u32::MAX;
                 }
-                Ok(_) => {}
+                continue 'tuples;
             }
         }
-        join(pos, i + 1, rel, binding, out);
+        join(pos, i + 1, idx, binding, out);
         for &s in &set {
             binding[s] = u32::MAX;
         }

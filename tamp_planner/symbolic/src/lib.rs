@@ -20,6 +20,7 @@
 pub mod error;
 pub mod fake;
 pub mod focused;
+mod fxhash;
 pub mod ground;
 pub mod pddl;
 pub mod search;

@@ -3,7 +3,9 @@
 //! order.
 
 use std::cmp::Reverse;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::BinaryHeap;
+
+use crate::fxhash::FxMap;
 use std::time::Instant;
 
 use crate::ground::Task;
@@ -264,7 +266,7 @@ pub fn search(
     let mut parent: Vec<(usize, usize)> = Vec::new();
     let mut g: Vec<u64> = Vec::new();
     let mut closed: Vec<bool> = Vec::new();
-    let mut index: HashMap<Vec<u64>, usize> = HashMap::new();
+    let mut index: FxMap<Vec<u64>, usize> = FxMap::default();
     let Some(h0) = relaxed.eval(cfg.heuristic, &init) else {
         return (SearchOutcome::Unsolvable, stats);
     };
@@ -283,7 +285,7 @@ pub fn search(
     g.push(0);
     closed.push(false);
     open.push(Reverse((key(0, h0), counter, 0usize)));
-    let mut hcache: HashMap<usize, Option<u64>> = HashMap::new();
+    let mut hcache: FxMap<usize, Option<u64>> = FxMap::default();
     hcache.insert(0, Some(h0));
     while let Some(Reverse((_, _, n))) = open.pop() {
         if closed[n] {

@@ -55,6 +55,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if let Ok(sol) = r {
                 solved += 1;
                 calls += sol.stats.stream_calls;
+                if t == 0 {
+                    eprintln!("{task} trial 0: {:?}", sol.stats);
+                }
             }
         }
         times_ms.sort_by(f64::total_cmp);
