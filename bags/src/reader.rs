@@ -269,3 +269,89 @@ impl BagReader {
         Ok(counts)
     }
 }
+
+/// A disagreement between `metadata.yaml` and the MCAP channels.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Inconsistency {
+    /// A topic of `metadata.yaml` has no channel with its name and type.
+    MissingChannel {
+        /// The topic.
+        topic: String,
+        /// Its type in `metadata.yaml`.
+        type_name: String,
+    },
+    /// The QoS of `metadata.yaml` and of the channel differ: `rosbags` then reads no message
+    /// of the topic, without an error.
+    QosMismatch {
+        /// The topic.
+        topic: String,
+    },
+    /// The message count of `metadata.yaml` differs from the messages in the files.
+    CountMismatch {
+        /// The topic.
+        topic: String,
+        /// Count in `metadata.yaml`.
+        metadata: u64,
+        /// Messages found.
+        found: u64,
+    },
+}
+
+impl std::fmt::Display for Inconsistency {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::MissingChannel { topic, type_name } => {
+                write!(f, "{topic}: no MCAP channel of type {type_name}")
+            }
+            Self::QosMismatch { topic } => write!(
+                f,
+                "{topic}: offered_qos_profiles of metadata.yaml and of the MCAP channel differ"
+            ),
+            Self::CountMismatch {
+                topic,
+                metadata,
+                found,
+            } => write!(
+                f,
+                "{topic}: metadata.yaml counts {metadata} messages, the files hold {found}"
+            ),
+        }
+    }
+}
+
+impl BagReader {
+    /// Checks `metadata.yaml` against the files: every topic has a channel of the same type
+    /// and QoS, and the counts agree (reads every message).
+    pub fn check(&self) -> Result<Vec<Inconsistency>, ReadError> {
+        let channels = self.channels()?;
+        let counts = self.count_messages()?;
+        let mut out = Vec::new();
+        for t in &self.metadata.topics_with_message_count {
+            let m = &t.topic_metadata;
+            match channels
+                .iter()
+                .find(|c| c.topic == m.name && c.type_name == m.type_name)
+            {
+                None => out.push(Inconsistency::MissingChannel {
+                    topic: m.name.clone(),
+                    type_name: m.type_name.clone(),
+                }),
+                Some(c) if c.offered_qos_profiles != m.offered_qos_profiles => {
+                    out.push(Inconsistency::QosMismatch {
+                        topic: m.name.clone(),
+                    });
+                }
+                Some(_) => {}
+            }
+            let found = counts.get(&m.name).copied().unwrap_or(0);
+            if found != t.message_count {
+                out.push(Inconsistency::CountMismatch {
+                    topic: m.name.clone(),
+                    metadata: t.message_count,
+                    found,
+                });
+            }
+        }
+        Ok(out)
+    }
+}

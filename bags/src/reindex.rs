@@ -36,13 +36,13 @@ pub enum ReindexError {
         /// The cause.
         source: std::io::Error,
     },
-    /// The file does not even start as an MCAP file.
-    #[error("{path}: not an MCAP file: {source}")]
+    /// The file does not start with the MCAP magic and header (it is left untouched).
+    #[error("{path}: not an MCAP file: {reason}")]
     NotMcap {
         /// The file.
         path: PathBuf,
-        /// The cause.
-        source: mcap::McapError,
+        /// What is wrong.
+        reason: String,
     },
     /// Reading channel details failed.
     #[error(transparent)]
@@ -84,11 +84,23 @@ struct Scan {
 }
 
 fn scan(path: &Path, bytes: &[u8]) -> Result<Scan, ReindexError> {
+    let not_mcap = |reason: String| ReindexError::NotMcap {
+        path: path.to_owned(),
+        reason,
+    };
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(not_mcap("no MCAP magic at the start".into()));
+    }
+    // The header record must be intact, or this is not a file we can trust to rewrite.
+    match mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
+        .map(|mut r| r.next())
+    {
+        Ok(Some(Ok(mcap::records::Record::Header(_)))) => {}
+        Ok(Some(Err(e))) | Err(e) => return Err(not_mcap(e.to_string())),
+        _ => return Err(not_mcap("no header record".into())),
+    }
     let stream = mcap::MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into())
-        .map_err(|source| ReindexError::NotMcap {
-            path: path.to_owned(),
-            source,
-        })?;
+        .map_err(|e| not_mcap(e.to_string()))?;
     let mut channel_index: BTreeMap<u16, usize> = BTreeMap::new();
     let mut out = Scan {
         channels: Vec::new(),

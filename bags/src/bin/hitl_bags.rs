@@ -30,7 +30,7 @@ enum Cmd {
         /// Print one JSON document (a list, one object per bag) instead of text.
         #[arg(long)]
         json: bool,
-        /// Also count the messages in the files and check them against metadata.yaml.
+        /// Also check metadata.yaml against the files (channels, QoS, message counts).
         #[arg(long)]
         verify: bool,
     },
@@ -44,38 +44,31 @@ enum Cmd {
 fn info(dir: &PathBuf, verify: bool) -> Result<serde_json::Value> {
     let bag = BagReader::open(dir).with_context(|| format!("cannot open bag {}", dir.display()))?;
     let m = bag.metadata();
-    let counted = if verify {
-        Some(
-            bag.count_messages()
-                .with_context(|| format!("cannot read bag {}", dir.display()))?,
-        )
+    let problems = if verify {
+        bag.check()
+            .with_context(|| format!("cannot read bag {}", dir.display()))?
     } else {
-        None
+        Vec::new()
     };
+    if !problems.is_empty() {
+        let list: Vec<String> = problems.iter().map(ToString::to_string).collect();
+        anyhow::bail!(
+            "{}: inconsistent bag:\n  {}",
+            dir.display(),
+            list.join("\n  ")
+        );
+    }
     let topics: Vec<_> = m
         .topics_with_message_count
         .iter()
         .map(|t| {
-            let mut v = json!({
+            json!({
                 "name": t.topic_metadata.name,
                 "type": t.topic_metadata.type_name,
                 "message_count": t.message_count,
-            });
-            if let Some(c) = &counted {
-                v["counted"] = json!(c.get(&t.topic_metadata.name).copied().unwrap_or(0));
-            }
-            v
+            })
         })
         .collect();
-    if let Some(c) = &counted {
-        let total: u64 = c.values().sum();
-        anyhow::ensure!(
-            total == m.message_count && topics.iter().all(|t| t["counted"] == t["message_count"]),
-            "{}: metadata.yaml counts {} messages, the files hold {total}",
-            dir.display(),
-            m.message_count
-        );
-    }
     Ok(json!({
         "path": dir.display().to_string(),
         "storage": m.storage_identifier,

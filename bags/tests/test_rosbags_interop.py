@@ -1,0 +1,162 @@
+"""rosbags (ROS 2 Jazzy typestore) reads the bags the Rust writer makes, and the Rust reader
+reads the bags rosbags' writer makes.
+
+Run: `python3 -m pytest bags/tests` (builds the bags binaries with cargo if needed; set
+BAGS_BIN_DIR to use prebuilt ones). No ROS installation and no network are needed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from ruamel.yaml import YAML
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+TIMEOUT_S = 300
+
+
+@pytest.fixture(scope='session')
+def bins() -> Path:
+    if env := os.environ.get('BAGS_BIN_DIR'):
+        return Path(env)
+    subprocess.run(
+        ['cargo', 'build', '-q', '-p', 'bags', '--bins'],
+        cwd=ROOT,
+        check=True,
+        timeout=1800,
+    )
+    target = Path(os.environ.get('CARGO_TARGET_DIR', ROOT / 'target'))
+    return target / 'debug'
+
+
+def run(bins: Path, exe: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(bins / exe), *args], capture_output=True, text=True, timeout=TIMEOUT_S
+    )
+
+
+def read_with_rosbags(path: Path) -> tuple[dict[str, int], dict[str, int], dict[str, str]]:
+    """(counts in metadata.yaml, messages deserialized, topic types) of a bag."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    deserialized: dict[str, int] = {}
+    with AnyReader([path], default_typestore=store) as reader:
+        listed = {c.topic: c.msgcount for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            assert msg is not None
+            deserialized[conn.topic] = deserialized.get(conn.topic, 0) + 1
+    return listed, deserialized, types
+
+
+def test_rust_bag_reads_in_rosbags(bins: Path, tmp_path: Path) -> None:
+    bag = tmp_path / 'episode'
+    out = run(
+        bins, 'bags_testbin', 'write', str(bag), '--robots', '2', '--seconds', '1.5',
+        '--notes', '--custom', 'task=square', '--custom', 'note=a: b # c',
+    )
+    assert out.returncode == 0, out.stderr
+    assert (bag / 'episode_0.mcap').is_file()
+    listed, deserialized, types = read_with_rosbags(bag)
+    assert len(listed) == 9
+    assert listed == deserialized  # every topic listed, every message deserializes
+    assert sum(listed.values()) == 2 * (150 + 30 + 30 + 2) + 3
+    assert types['/robot_1/camera/front/points'] == 'sensor_msgs/msg/PointCloud2'
+    # rosbags' own YAML library (ruamel) reads custom_data back unchanged.
+    doc = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
+    assert doc['rosbag2_bagfile_information']['custom_data'] == {'task': 'square', 'note': 'a: b # c'}
+    with Reader(bag) as reader:
+        assert reader.message_count == sum(listed.values())
+        for conn in reader.connections:
+            assert re.fullmatch(r'RIHS01_[0-9a-f]{64}', conn.digest)
+            assert conn.ext.offered_qos_profiles
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([bag], default_typestore=store) as reader:
+        conns = [c for c in reader.connections if c.topic == '/robot_0/joint_states']
+        first = next(reader.messages(connections=conns))
+        msg = reader.deserialize(first[2], conns[0].msgtype)
+        assert list(msg.name)[0] == 'panda_joint1' and len(msg.position) == 9
+        conns = [c for c in reader.connections if c.topic == '/notes']
+        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages(connections=conns)]
+        assert texts == ['note 0', 'note 50', 'note 100']
+
+
+def test_bag_schemas_alone_suffice(bins: Path, tmp_path: Path) -> None:
+    """Without a typestore rosbags builds the types from the bag's ros2msg schemas."""
+    bag = tmp_path / 'b'
+    assert run(bins, 'bags_testbin', 'write', str(bag), '--seconds', '0.5').returncode == 0
+    with AnyReader([bag]) as reader:
+        n = sum(1 for c, _, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+        assert n == sum(c.msgcount for c in reader.connections) > 0
+
+
+def test_qos_mismatch_trap_is_detected(bins: Path, tmp_path: Path) -> None:
+    """rosbags silently skips a topic whose YAML QoS differs from its channel's; verify says so."""
+    bag = tmp_path / 'trap'
+    assert run(bins, 'bags_testbin', 'write', str(bag), '--seconds', '0.5').returncode == 0
+    meta = bag / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('reliability: reliable', 'reliability: best_effort', 1))
+    listed, deserialized, _ = read_with_rosbags(bag)
+    assert deserialized.get('/robot_0/joint_states', 0) == 0 < listed['/robot_0/joint_states']
+    out = run(bins, 'hitl_bags', 'info', '--verify', str(bag))
+    assert out.returncode != 0
+    assert 'offered_qos_profiles' in out.stderr
+
+
+def test_rosbags_bag_reads_in_rust(bins: Path, tmp_path: Path) -> None:
+    bag = tmp_path / 'from_rosbags'
+    subprocess.run(
+        [sys.executable, str(HERE / 'make_rosbags_fixture.py'), str(bag)], check=True, timeout=TIMEOUT_S
+    )
+    out = run(bins, 'hitl_bags', 'info', '--json', '--verify', str(bag))
+    assert out.returncode == 0, out.stderr
+    (info,) = json.loads(out.stdout)
+    counts = {t['name']: t['message_count'] for t in info['topics']}
+    assert counts == {'/joint_states': 20, '/ee_pose': 10, '/camera/image_raw': 4, '/chatter': 3}
+    assert info['custom_data'] == {'task': 'square', 'operator': 'scripted'}
+    assert info['message_count'] == 37
+    assert abs(info['duration_s'] - 0.19) < 1e-9
+
+
+def test_killed_bag_reindexes_and_reads_in_rosbags(bins: Path, tmp_path: Path) -> None:
+    """A bag cut mid-chunk (as a SIGKILL leaves it) is repaired by `hitl_bags reindex`."""
+    bag = tmp_path / 'cut'
+    assert run(bins, 'bags_testbin', 'write', str(bag), '--seconds', '3').returncode == 0
+    mcap = bag / 'cut_0.mcap'
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.6)])
+    (bag / 'metadata.yaml').unlink()
+    out = run(bins, 'hitl_bags', 'info', str(bag))
+    assert out.returncode != 0 and 'reindex' in out.stderr
+    out = run(bins, 'hitl_bags', 'reindex', str(bag))
+    assert out.returncode == 0, out.stderr
+    listed, deserialized, _ = read_with_rosbags(bag)
+    assert listed == deserialized and sum(listed.values()) > 0
+    assert run(bins, 'hitl_bags', 'info', '--verify', str(bag)).returncode == 0
+
+
+def test_cli_errors(bins: Path, tmp_path: Path) -> None:
+    out = run(bins, 'hitl_bags', 'info', str(tmp_path / 'missing'))
+    assert out.returncode != 0 and 'not a bag directory' in out.stderr
+    bad = tmp_path / 'bad'
+    bad.mkdir()
+    (bad / 'metadata.yaml').write_text('rosbag2_bagfile_information: [1, 2')
+    out = run(bins, 'hitl_bags', 'info', str(bad))
+    assert out.returncode != 0 and 'invalid metadata' in out.stderr
+    shutil.copytree(HERE / 'fixtures' / 'rosbags_v9', tmp_path / 'lost')
+    (tmp_path / 'lost' / 'rosbags_v9.mcap').unlink()
+    out = run(bins, 'hitl_bags', 'info', str(tmp_path / 'lost'))
+    assert out.returncode != 0 and 'rosbags_v9.mcap' in out.stderr
+    out = run(bins, 'hitl_bags', 'reindex', str(bad))
+    assert out.returncode != 0 and 'no .mcap file' in out.stderr
