@@ -92,8 +92,9 @@ pub struct PoseParams {
     pub refine_max: usize,
     /// See `refine_max`.
     pub good_fitness: f64,
-    /// The initial centre is pushed away from the camera by this fraction of the model's
-    /// horizontal radius (the visible points' centroid is biased toward the camera).
+    /// Free objects (`upright == false`): the initial centre is pushed away from the camera by
+    /// this fraction of the model's radius (the visible points' centroid is biased toward the
+    /// camera). Upright objects align the centroid of the model's camera-facing points instead.
     pub center_bias_fraction: f64,
     /// Model points within this distance of a cluster point count as seen, metres (coverage).
     pub coverage_distance_m: f64,
@@ -198,20 +199,24 @@ pub fn initial_hypotheses(
     let mut out = Vec::new();
     if params.upright {
         let on_table = c - up * (up.dot(&c) + table.offset_m);
-        let view = on_table - (camera_world - up * (up.dot(camera_world) + table.offset_m));
-        let away = if view.norm() > 1e-9 {
-            view.normalize()
-        } else {
-            Vector3::zeros()
-        };
-        let center = on_table
-            + away * params.center_bias_fraction * model.radius_xy_m
-            + up * (-model.z_min_m);
         let yaw0 = principal_yaw(cluster.iter().map(|p| [(p - c).dot(&ex), (p - c).dot(&ey)]))
             - model.principal_yaw_rad;
         for i in 0..k {
             let yaw = yaw0 + period * i as f64 / k as f64;
             let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+            // Put the model where the centroid of the part the camera would see (rotated
+            // model points facing the camera, above the removed table band) lands on the
+            // cluster's centroid: the visible points' centroid is biased toward the camera by
+            // an amount that depends on the shape and the yaw.
+            let seen = visible_centroid(
+                model,
+                &rot,
+                &(on_table - up * model.z_min_m),
+                camera_world,
+                params,
+            );
+            let shift = seen - up * seen.dot(&up);
+            let center = on_table - shift + up * (-model.z_min_m);
             out.push(Isometry3::from_parts(Translation3::from(center), rot));
         }
     } else {
@@ -276,6 +281,43 @@ pub fn initial_hypotheses(
         }
     }
     out
+}
+
+/// Mean of the model points (rotated by `rot`, relative to the origin) that face the camera
+/// when the model's origin is at `origin_world` and that lie above the table band the plane
+/// removal takes away; the origin when none do.
+fn visible_centroid(
+    model: &PreparedModel,
+    rot: &UnitQuaternion<f64>,
+    origin_world: &Vector3<f64>,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+) -> Vector3<f64> {
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    let stride = model.model.points.len().div_ceil(1000).max(1);
+    for (p, nrm) in model
+        .model
+        .points
+        .iter()
+        .zip(&model.model.normals)
+        .step_by(stride)
+    {
+        let pv = crate::util::v64(*p);
+        if pv.z - model.z_min_m < params.hidden_below_height_m {
+            continue;
+        }
+        let q = rot * pv;
+        let to_cam = camera_world - (origin_world + q);
+        if (rot * crate::util::v64(*nrm)).dot(&to_cam) > 0.0 {
+            sum += q;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        Vector3::zeros()
+    } else {
+        sum / n as f64
+    }
 }
 
 /// The coarse stage's outcome: every hypothesis after a short ICP, best first.
