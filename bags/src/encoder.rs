@@ -14,7 +14,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 
 use mcap::write::NoSeek;
 
-use crate::metadata::{BagMetadata, TimePoint, TopicMetadata, TopicWithCount, ROS_DISTRO};
+use crate::metadata::{BagMetadata, TimePoint, TopicMetadata, TopicWithCount};
 use crate::msgdef::MessageDefinition;
 use crate::qos::{self, Qos};
 
@@ -30,6 +30,11 @@ pub const QOS_KEY: &str = "offered_qos_profiles";
 pub const TYPE_HASH_KEY: &str = "topic_type_hash";
 /// Name of the MCAP metadata record rosbag2 writes.
 pub const METADATA_RECORD: &str = "rosbag2";
+/// Key of the bag metadata YAML in the [`METADATA_RECORD`].
+pub const SERIALIZED_METADATA_KEY: &str = "serialized_metadata";
+/// Name of the MCAP metadata record holding `custom_data` as soon as it is set (this crate's
+/// own; other readers ignore it).
+pub const CUSTOM_DATA_RECORD: &str = "hitl_custom_data";
 
 /// Errors of the encoder.
 #[derive(Debug, thiserror::Error)]
@@ -374,8 +379,25 @@ impl McapEncoder {
         m
     }
 
-    /// Ends the file: closes the last chunk, writes the `rosbag2` metadata record (the bag
-    /// metadata as YAML and the ROS distribution) and the summary. Returns the remaining
+    /// Records `custom_data` at once in an MCAP metadata record named
+    /// [`CUSTOM_DATA_RECORD`] (closing the open chunk first), so a bag whose writer is killed
+    /// keeps it: [`crate::reindex::reindex`] restores the last one into `metadata.yaml`.
+    pub fn write_custom_data(
+        &mut self,
+        custom_data: &BTreeMap<String, String>,
+    ) -> Result<(), EncodeError> {
+        self.flush()?;
+        let record = mcap::records::Metadata {
+            name: CUSTOM_DATA_RECORD.into(),
+            metadata: custom_data.clone(),
+        };
+        self.writer()?.write_metadata(&record)?;
+        Ok(())
+    }
+
+    /// Ends the file: closes the last chunk, writes the `rosbag2` metadata record (key
+    /// `serialized_metadata`: the bag metadata as YAML, without the `rosbag2_bagfile_information`
+    /// wrapper, as rosbag2 writes it) and the summary. Returns the remaining
     /// bytes and the metadata to write as `metadata.yaml`.
     pub fn finish(
         &mut self,
@@ -385,8 +407,7 @@ impl McapEncoder {
         self.flush()?;
         let metadata = self.metadata(file_name, custom_data);
         let mut record = BTreeMap::new();
-        record.insert("serialized_metadata".to_owned(), metadata.to_yaml());
-        record.insert("ROS_DISTRO".to_owned(), ROS_DISTRO.to_owned());
+        record.insert(SERIALIZED_METADATA_KEY.to_owned(), metadata.to_yaml_inner());
         let mut writer = self.writer.take().ok_or(EncodeError::Finished)?;
         writer.write_metadata(&mcap::records::Metadata {
             name: METADATA_RECORD.into(),

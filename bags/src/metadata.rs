@@ -177,6 +177,21 @@ impl BagMetadata {
         Ok(serde_yaml::from_str::<Document>(text)?.rosbag2_bagfile_information)
     }
 
+    /// The mapping inside `rosbag2_bagfile_information`, as stored in the MCAP `rosbag2`
+    /// metadata record.
+    pub fn to_yaml_inner(&self) -> String {
+        self.to_yaml()
+            .lines()
+            .skip(1)
+            .map(|l| format!("{}\n", l.strip_prefix("  ").unwrap_or(l)))
+            .collect()
+    }
+
+    /// Parses the mapping of [`Self::to_yaml_inner`] (the MCAP `rosbag2` record).
+    pub fn from_yaml_inner(text: &str) -> Result<Self, serde_yaml::Error> {
+        serde_yaml::from_str(text)
+    }
+
     /// Writes the document in the key order and layout of rosbag2 (Jazzy, version 9).
     pub fn to_yaml(&self) -> String {
         let mut y = String::from("rosbag2_bagfile_information:\n");
@@ -295,6 +310,9 @@ mod tests {
         }
         let text = m.to_yaml();
         assert_eq!(BagMetadata::from_yaml(&text).unwrap(), m, "{text}");
+        let inner = m.to_yaml_inner();
+        assert!(inner.starts_with("version: 9\n"));
+        assert_eq!(BagMetadata::from_yaml_inner(&inner).unwrap(), m, "{inner}");
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! missing record is kept. A file without a valid summary and footer is rewritten (to a
 //! temporary file, then renamed over the original) with the recovered schemas, channels and
 //! messages and a fresh summary; a complete file is left untouched. `metadata.yaml` is then
-//! written from what the files hold, keeping `custom_data` of an existing `metadata.yaml`.
+//! written from what the files hold. Its `custom_data` is that of an existing `metadata.yaml`,
+//! else the last one the files recorded (see [`McapEncoder::write_custom_data`]).
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -13,11 +14,14 @@ use std::path::{Path, PathBuf};
 
 use mcap::read::Options;
 
-use crate::encoder::{EncodeError, EncoderOptions, McapEncoder, Topic, TopicId};
+use crate::encoder::{
+    EncodeError, EncoderOptions, McapEncoder, Topic, TopicId, CUSTOM_DATA_RECORD, METADATA_RECORD,
+    SERIALIZED_METADATA_KEY,
+};
 use crate::metadata::{BagMetadata, FileInfo, Nanoseconds, TimePoint, TopicWithCount};
 use crate::msgdef::MessageDefinition;
 use crate::reader::{self, ChannelInfo, ReadError};
-use crate::writer::{self, WriteError, METADATA_FILE};
+use crate::writer::{self, WriteError};
 
 /// Errors of reindexing.
 #[derive(Debug, thiserror::Error)]
@@ -130,12 +134,44 @@ fn scan(path: &Path, bytes: &[u8]) -> Result<Scan, ReindexError> {
     Ok(out)
 }
 
+/// The last `custom_data` a file records: from its `rosbag2` record (a finished file), else
+/// from its last [`CUSTOM_DATA_RECORD`]. Scans top-level records up to the first damaged one.
+fn recorded_custom_data(bytes: &[u8]) -> Option<BTreeMap<String, String>> {
+    let reader =
+        mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()).ok()?;
+    let (mut final_data, mut latest) = (None, None);
+    for record in reader {
+        let Ok(mcap::records::Record::Metadata(m)) = record else {
+            if record.is_err() {
+                break;
+            }
+            continue;
+        };
+        if m.name == CUSTOM_DATA_RECORD {
+            latest = Some(m.metadata);
+        } else if m.name == METADATA_RECORD {
+            if let Some(bag) = m
+                .metadata
+                .get(SERIALIZED_METADATA_KEY)
+                .and_then(|t| BagMetadata::from_yaml_inner(t).ok())
+            {
+                final_data = Some(bag.custom_data);
+            }
+        }
+    }
+    final_data.or(latest)
+}
+
 fn is_complete(bytes: &[u8]) -> bool {
     bytes.ends_with(mcap::MAGIC) && matches!(mcap::Summary::read(bytes), Ok(Some(_)))
 }
 
 /// Re-encodes recovered messages into a fresh MCAP file; returns its bytes and metadata.
-fn rewrite(scan: &Scan, file_name: &str) -> Result<(Vec<u8>, BagMetadata), ReindexError> {
+fn rewrite(
+    scan: &Scan,
+    file_name: &str,
+    custom_data: Option<BTreeMap<String, String>>,
+) -> Result<(Vec<u8>, BagMetadata), ReindexError> {
     let mut enc = McapEncoder::new(EncoderOptions {
         flush_interval_ns: u64::MAX,
         ..EncoderOptions::default()
@@ -159,7 +195,8 @@ fn rewrite(scan: &Scan, file_name: &str) -> Result<(Vec<u8>, BagMetadata), Reind
         enc.write(ids[*idx], *log, *publish, data)?;
         out.extend(enc.take_output());
     }
-    let (rest, meta) = enc.finish(file_name, &BTreeMap::new())?;
+    let custom = custom_data.unwrap_or_default();
+    let (rest, meta) = enc.finish(file_name, &custom)?;
     out.extend(rest);
     Ok((out, meta))
 }
@@ -275,6 +312,7 @@ pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
         (n, stem)
     });
     let mut reports = Vec::new();
+    let mut recorded = BTreeMap::new();
     let mut parts = Vec::new();
     for path in paths {
         let bytes = fs::read(&path).map_err(io(&path))?;
@@ -283,11 +321,14 @@ pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
         let complete = is_complete(&bytes);
+        if let Some(data) = recorded_custom_data(&bytes) {
+            recorded.extend(data);
+        }
         let found = scan(&path, &bytes)?;
         let meta = if complete {
             describe(&found, &file_name)
         } else {
-            let (new_bytes, meta) = rewrite(&found, &file_name)?;
+            let (new_bytes, meta) = rewrite(&found, &file_name, recorded_custom_data(&bytes))?;
             let tmp = path.with_extension("mcap.reindex.tmp");
             fs::write(&tmp, new_bytes).map_err(io(&tmp))?;
             fs::rename(&tmp, &path).map_err(io(&path))?;
@@ -302,11 +343,10 @@ pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
         parts.push(meta);
     }
     let mut metadata = merge(parts);
-    if dir.join(METADATA_FILE).is_file() {
-        if let Ok(old) = reader::read_metadata(dir) {
-            metadata.custom_data = old.custom_data;
-        }
-    }
+    metadata.custom_data = match reader::read_metadata(dir) {
+        Ok(old) => old.custom_data,
+        Err(_) => recorded,
+    };
     writer::write_metadata(dir, &metadata)?;
     Ok(ReindexReport {
         files: reports,

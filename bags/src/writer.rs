@@ -134,8 +134,17 @@ impl BagWriter {
     }
 
     /// Sets one `custom_data` entry of `metadata.yaml`.
-    pub fn set_custom_data(&mut self, key: impl Into<String>, value: impl Into<String>) {
+    ///
+    /// The whole map is also written to the file at once (see
+    /// [`McapEncoder::write_custom_data`]), so it survives a killed writer.
+    pub fn set_custom_data(
+        &mut self,
+        key: impl Into<String>,
+        value: impl Into<String>,
+    ) -> Result<(), WriteError> {
         self.custom_data.insert(key.into(), value.into());
+        self.encoder.write_custom_data(&self.custom_data)?;
+        self.drain()
     }
 
     /// Writes one CDR message (see [`McapEncoder::write`]).

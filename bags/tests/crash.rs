@@ -25,6 +25,7 @@ fn killed_writer_loses_at_most_one_second() {
             "20",
             "--realtime",
         ])
+        .args(["--custom", "task=square", "--custom", "seed=7"])
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -79,6 +80,12 @@ fn killed_writer_loses_at_most_one_second() {
         assert_eq!(m.log_time_ns, *t);
     }
     assert_eq!(bag.metadata().topics_with_message_count.len(), 4);
+    // custom_data set at the start survives the kill.
+    let custom = &bag.metadata().custom_data;
+    assert_eq!(
+        (custom["task"].as_str(), custom["seed"].as_str()),
+        ("square", "7")
+    );
     // The rewritten file is complete: reindexing again keeps it.
     let again = reindex(&dir).unwrap();
     assert!(again.files[0].was_complete);

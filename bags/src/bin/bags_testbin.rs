@@ -70,7 +70,7 @@ fn main() -> Result<()> {
         let Some((k, v)) = kv.split_once('=') else {
             bail!("--custom {kv}: expected KEY=VALUE")
         };
-        bag.set_custom_data(k, v);
+        bag.set_custom_data(k, v)?;
     }
     let mut ids = Vec::new();
     for (name, kind) in mix.topics() {
