@@ -160,3 +160,16 @@ def test_cli_errors(bins: Path, tmp_path: Path) -> None:
     assert out.returncode != 0 and 'rosbags_v9.mcap' in out.stderr
     out = run(bins, 'hitl_bags', 'reindex', str(bad))
     assert out.returncode != 0 and 'no .mcap file' in out.stderr
+
+
+def test_checked_in_definitions_parse_and_hash() -> None:
+    """Every schema text in bags/msgdefs parses with rosbags and has the recorded RIHS01 hash."""
+    from rosbags.typesys import get_types_from_msg
+
+    defs = HERE.parent / 'msgdefs'
+    hashes = dict(line.split() for line in (defs / 'hashes.txt').read_text().splitlines())
+    assert len(hashes) >= 15
+    for name, rihs in hashes.items():
+        store = get_typestore(Stores.EMPTY)
+        store.register(get_types_from_msg((defs / f'{name}.msg').read_text(), name))
+        assert store.hash_rihs01(name) == rihs, name
