@@ -173,3 +173,14 @@ def test_checked_in_definitions_parse_and_hash() -> None:
         store = get_typestore(Stores.EMPTY)
         store.register(get_types_from_msg((defs / f'{name}.msg').read_text(), name))
         assert store.hash_rihs01(name) == rihs, name
+
+
+def test_cli_rejects_corrupt_mcap(bins: Path, tmp_path: Path) -> None:
+    bag = tmp_path / 'corrupt'
+    shutil.copytree(HERE / 'fixtures' / 'rosbags_v9', bag)
+    mcap = bag / 'rosbags_v9.mcap'
+    data = bytearray(mcap.read_bytes())
+    data[-40:] = b'\xff' * 40  # smash the footer and summary offsets
+    mcap.write_bytes(bytes(data))
+    out = run(bins, 'hitl_bags', 'info', str(bag))
+    assert out.returncode != 0 and 'corrupt MCAP' in out.stderr, out.stderr

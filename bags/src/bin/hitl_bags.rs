@@ -44,6 +44,10 @@ enum Cmd {
 fn info(dir: &PathBuf, verify: bool) -> Result<serde_json::Value> {
     let bag = BagReader::open(dir).with_context(|| format!("cannot open bag {}", dir.display()))?;
     let m = bag.metadata();
+    // Always parse the files' summaries (or scan them), so a corrupt file fails `info` too.
+    let channels = bag
+        .channels()
+        .with_context(|| format!("cannot read bag {}", dir.display()))?;
     let problems = if verify {
         bag.check()
             .with_context(|| format!("cannot read bag {}", dir.display()))?
@@ -79,6 +83,7 @@ fn info(dir: &PathBuf, verify: bool) -> Result<serde_json::Value> {
         "duration_s": m.duration.nanoseconds as f64 * 1e-9,
         "message_count": m.message_count,
         "topics": topics,
+        "channels": channels.len(),
         "custom_data": m.custom_data,
     }))
 }
