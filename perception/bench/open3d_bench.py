@@ -261,7 +261,7 @@ def run_scene(scene, cloud_cam, models):
     result = {}
     for ci, mid in best_set:
         _, f, rmse, pose = fits[(ci, mid)]
-        if f >= 0.6:
+        if f >= 0.75:
             result[mid] = (pose, f, rmse)
     mark("pose", t0, c0)
     tm["total"] = ((time.perf_counter() - t_all) * 1e3, (time.thread_time() - c_all) * 1e3)

@@ -88,7 +88,7 @@ impl Default for PipelineParams {
             association_coarse_margin: 0.15,
             pose: PoseParams::default(),
             support_gap_m: Some(0.015),
-            min_fitness: 0.6,
+            min_fitness: 0.75,
             min_coverage: 0.3,
         }
     }
