@@ -31,7 +31,7 @@ def bins() -> Path:
     if env := os.environ.get('BAGS_BIN_DIR'):
         return Path(env)
     subprocess.run(
-        ['cargo', 'build', '-q', '-p', 'bags', '--bins'],
+        ['cargo', 'build', '-q', '--locked', '-p', 'bags', '--bins'],
         cwd=ROOT,
         check=True,
         timeout=1800,
@@ -184,3 +184,47 @@ def test_cli_rejects_corrupt_mcap(bins: Path, tmp_path: Path) -> None:
     mcap.write_bytes(bytes(data))
     out = run(bins, 'hitl_bags', 'info', str(bag))
     assert out.returncode != 0 and 'corrupt MCAP' in out.stderr, out.stderr
+
+
+def test_same_bag_as_rosbags_writer(bins: Path, tmp_path: Path) -> None:
+    """Copying our bag with rosbags' own writer (version 9, mcap) gives the same metadata.yaml
+    (up to file names and ros_distro) and the same schemas, QoS and type hashes."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ours = tmp_path / 'ours'
+    assert run(bins, 'bags_testbin', 'write', str(ours), '--seconds', '0.3', '--notes').returncode == 0
+    theirs = tmp_path / 'theirs'
+    with Reader(ours) as reader, Writer(theirs, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for c in reader.connections:
+            conns[c.id] = writer.add_connection(
+                c.topic,
+                c.msgtype,
+                msgdef=c.msgdef.data,
+                rihs01=c.digest,
+                offered_qos_profiles=c.ext.offered_qos_profiles,
+            )
+        for c, t, raw in reader.messages():
+            writer.write(conns[c.id], t, raw)
+    yaml = YAML(typ='safe')
+    a = yaml.load((ours / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    b = yaml.load((theirs / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert a.pop('ros_distro') == 'jazzy'
+    b.pop('ros_distro')
+    assert a.pop('relative_file_paths') == ['ours_0.mcap']
+    assert b.pop('relative_file_paths') == ['theirs.mcap']
+    files_a, files_b = a.pop('files'), b.pop('files')
+    assert files_a[0].pop('path') == 'ours_0.mcap' and files_b[0].pop('path') == 'theirs.mcap'
+    assert files_a == files_b
+    assert a.pop('custom_data') is None and b.pop('custom_data') in (None, {})
+    assert a == b
+    with Reader(ours) as ra, Reader(theirs) as rb:
+        for ca, cb in zip(ra.connections, rb.connections, strict=True):
+            assert (ca.topic, ca.msgtype, ca.digest) == (cb.topic, cb.msgtype, cb.digest)
+            assert ca.msgdef == cb.msgdef and ca.msgdef.data
+            if ca.msgtype != 'std_msgs/msg/String':
+                assert 'MSG: std_msgs/Header' in ca.msgdef.data
+            assert ca.ext == cb.ext and ca.ext.offered_qos_profiles
+        assert [(c.topic, t, raw) for c, t, raw in ra.messages()] == [
+            (c.topic, t, raw) for c, t, raw in rb.messages()
+        ]
