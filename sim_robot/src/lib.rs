@@ -8,12 +8,15 @@
 //! - [`sim`]: the [`Simulator`] (reset, deterministic stepping, sensors, task status);
 //! - [`render`]: ray-cast point clouds and RGB images;
 //! - [`noise`]: the paper's pose-noise levels and seeded Gaussian samples;
-//! - [`convert`]: nalgebra ↔ rapier (glam) conversions.
+//! - [`convert`]: nalgebra ↔ rapier (glam) conversions;
+//! - `ros` (feature `node`): conversions to and from the node's ROS messages.
 
 pub mod controllers;
 pub mod convert;
 pub mod noise;
 pub mod render;
+#[cfg(feature = "node")]
+pub mod ros;
 pub mod sim;
 pub mod world;
 

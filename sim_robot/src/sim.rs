@@ -449,6 +449,7 @@ impl Simulator {
         for (a, b) in self.world.touching_pairs() {
             s.add_contact(&a, &b);
         }
+        s.joints = self.world.joint_positions();
         s
     }
 

@@ -44,7 +44,7 @@ use hitl_core::collision::RobotCollisionModel;
 use hitl_core::geometry::Shape;
 use hitl_core::panda::{self, Panda};
 use hitl_core::se3::Pose;
-use hitl_core::task::{ObjectRole, TaskDef, TABLE};
+use hitl_core::task::{JointDef, ObjectRole, TaskDef, GRIPPER, TABLE};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use rapier3d::parry::bounding_volume::{Aabb, BoundingVolume};
 use rapier3d::parry::query;
@@ -81,6 +81,9 @@ pub struct PhysicsParams {
     pub solver_iterations: usize,
     /// Finger speed, m/s per finger (franka_description's limit).
     pub finger_speed_m_per_s: f64,
+    /// Friction torque of the joints of articulated objects (a lid stays where it is put
+    /// but a finger can push it), N·m.
+    pub joint_friction_n_m: f64,
 }
 
 impl Default for PhysicsParams {
@@ -94,6 +97,7 @@ impl Default for PhysicsParams {
             length_unit_m: 0.1,
             solver_iterations: 4,
             finger_speed_m_per_s: 0.2,
+            joint_friction_n_m: 0.05,
         }
     }
 }
@@ -107,6 +111,14 @@ pub enum Owner {
     Object(usize),
     /// Robot link (hitl_core model link index).
     RobotLink(usize),
+    /// The link carried by joint `joint` (index into the object's joints) of task object
+    /// `object` (e.g. the coffee machine's lid).
+    ObjectLink {
+        /// Index into [`SimWorld::objects`].
+        object: usize,
+        /// Index into the object's joints.
+        joint: usize,
+    },
 }
 
 impl Owner {
@@ -115,6 +127,17 @@ impl Owner {
             Owner::Table => 1,
             Owner::Object(i) => (2 << 32) | i as u128,
             Owner::RobotLink(l) => (3 << 32) | l as u128,
+            Owner::ObjectLink { object, joint } => {
+                (4 << 32) | ((object as u128) << 16) | joint as u128
+            }
+        }
+    }
+
+    /// The task object this belongs to (links of articulated objects belong to their object).
+    pub fn object(self) -> Option<usize> {
+        match self {
+            Owner::Object(i) | Owner::ObjectLink { object: i, .. } => Some(i),
+            _ => None,
         }
     }
 
@@ -125,6 +148,10 @@ impl Owner {
             0 if data == 1 => Some(Owner::Table),
             2 => Some(Owner::Object(idx)),
             3 => Some(Owner::RobotLink(idx)),
+            4 => Some(Owner::ObjectLink {
+                object: idx >> 16,
+                joint: idx & 0xffff,
+            }),
             _ => None,
         }
     }
@@ -141,8 +168,33 @@ pub struct WorldObject {
     pub rgba: [f64; 4],
     /// Its body.
     pub body: RigidBodyHandle,
-    /// Its colliders, one per part.
+    /// Its colliders, one per part (of the root link).
     pub colliders: Vec<ColliderHandle>,
+    /// The links its joints carry (e.g. a lid on its hinge).
+    pub links: Vec<ObjectLinkBody>,
+}
+
+/// A link of an articulated object: a dynamic body on a revolute joint with friction.
+#[derive(Debug, Clone)]
+pub struct ObjectLinkBody {
+    /// The joint definition.
+    pub joint: JointDef,
+    /// The link's body.
+    pub body: RigidBodyHandle,
+    /// Its colliders.
+    pub colliders: Vec<ColliderHandle>,
+    /// Colour of the link.
+    pub rgba: [f64; 4],
+}
+
+impl WorldObject {
+    /// Every collider of the object, links included.
+    pub fn all_colliders(&self) -> impl Iterator<Item = ColliderHandle> + '_ {
+        self.colliders
+            .iter()
+            .copied()
+            .chain(self.links.iter().flat_map(|l| l.colliders.iter().copied()))
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -222,6 +274,45 @@ impl std::fmt::Debug for SimWorld {
     }
 }
 
+/// Adds a body's colliders for `shapes` (object-frame poses): with `mass_kg`, that mass shared
+/// in proportion to the parts' volumes, otherwise the uniform density.
+fn add_parts(
+    physics: &mut PhysicsWorld,
+    body: RigidBodyHandle,
+    shapes: &[(Pose, Shape)],
+    mass_kg: Option<f64>,
+    params: &PhysicsParams,
+    owner: Owner,
+) -> Vec<ColliderHandle> {
+    let built: Vec<(Pose, SharedShape)> = shapes
+        .iter()
+        .map(|(part_pose, shape)| {
+            let (fix, s) = shared_shape(shape);
+            (part_pose * fix, s)
+        })
+        .collect();
+    let volume: f64 = built
+        .iter()
+        .map(|(_, s)| f64::from(s.mass_properties(1.0).mass()))
+        .sum();
+    let density = match mass_kg {
+        Some(m) if volume > 0.0 => m / volume,
+        _ => params.density_kg_per_m3,
+    };
+    built
+        .into_iter()
+        .map(|(pose, s)| {
+            let c = ColliderBuilder::new(s)
+                .position(to_rapier(&pose))
+                .density(density as f32)
+                .friction(params.friction as f32)
+                .restitution(0.0)
+                .user_data(owner.encode());
+            physics.insert_collider(c, Some(body))
+        })
+        .collect()
+}
+
 fn shared_shape(shape: &Shape) -> (Pose, SharedShape) {
     match *shape {
         Shape::Sphere { radius_m } => (Pose::identity(), SharedShape::ball(radius_m as f32)),
@@ -288,6 +379,7 @@ impl SimWorld {
 
         // Objects.
         let mut objects = Vec::with_capacity(task.objects.len());
+        let joints_at = task.initial_joint_positions();
         for (i, o) in task.objects.iter().enumerate() {
             let pose = poses
                 .get(&o.name)
@@ -301,16 +393,67 @@ impl SimWorld {
                     .pose(to_rapier(pose))
                     .user_data(Owner::Object(i).encode()),
             );
-            let mut colliders = Vec::new();
-            for (part_pose, shape) in o.shapes() {
-                let (fix, s) = shared_shape(&shape);
-                let c = ColliderBuilder::new(s)
-                    .position(to_rapier(&(part_pose * fix)))
-                    .density(params.density_kg_per_m3 as f32)
-                    .friction(friction)
-                    .restitution(0.0)
-                    .user_data(Owner::Object(i).encode());
-                colliders.push(physics.insert_collider(c, Some(body)));
+            let colliders = add_parts(
+                &mut physics,
+                body,
+                &o.shapes(),
+                o.mass_kg,
+                &params,
+                Owner::Object(i),
+            );
+            let mut links = Vec::new();
+            for (k, j) in o.joints.iter().enumerate() {
+                let q = joints_at.get(&j.name).copied().unwrap_or(j.initial_rad);
+                let link_body = physics.insert_body(
+                    RigidBodyBuilder::dynamic()
+                        .pose(to_rapier(&(pose * j.link_pose(q))))
+                        .ccd_enabled(true)
+                        .user_data(
+                            Owner::ObjectLink {
+                                object: i,
+                                joint: k,
+                            }
+                            .encode(),
+                        ),
+                );
+                let link_colliders = add_parts(
+                    &mut physics,
+                    link_body,
+                    &j.shapes(),
+                    j.mass_kg,
+                    &params,
+                    Owner::ObjectLink {
+                        object: i,
+                        joint: k,
+                    },
+                );
+                // rapier's revolute joints turn about the joint frame's x axis.
+                let align = to_rapier(&Pose::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::rotation_between(&Vector3::x(), &j.axis_unit()).unwrap_or_else(
+                        || {
+                            UnitQuaternion::from_axis_angle(
+                                &Vector3::z_axis(),
+                                std::f64::consts::PI,
+                            )
+                        },
+                    ),
+                ));
+                let [lo, hi] = j.range_rad;
+                let hinge = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                    .local_frame1(to_rapier(&j.origin.pose()) * align)
+                    .local_frame2(align)
+                    .limits(JointAxis::AngX, [lo as f32, hi as f32])
+                    .motor_velocity(JointAxis::AngX, 0.0, 1.0)
+                    .motor_max_force(JointAxis::AngX, params.joint_friction_n_m as f32)
+                    .contacts_enabled(false);
+                physics.insert_impulse_joint(body, link_body, hinge);
+                links.push(ObjectLinkBody {
+                    joint: j.clone(),
+                    body: link_body,
+                    colliders: link_colliders,
+                    rgba: j.rgba.unwrap_or(o.rgba),
+                });
             }
             objects.push(WorldObject {
                 name: o.name.clone(),
@@ -318,6 +461,7 @@ impl SimWorld {
                 rgba: o.rgba,
                 body,
                 colliders,
+                links,
             });
         }
 
@@ -532,6 +676,7 @@ impl SimWorld {
             Some(Owner::Object(i)) => self.objects[i].rgba,
             Some(Owner::Table) => self.table_rgba,
             Some(Owner::RobotLink(_)) => [0.85, 0.85, 0.87, 1.0],
+            Some(Owner::ObjectLink { object, joint }) => self.objects[object].links[joint].rgba,
             None => [0.5, 0.5, 0.5, 1.0],
         }
     }
@@ -603,10 +748,18 @@ impl SimWorld {
         }
         if against_objects {
             for (i, o) in self.objects.iter().enumerate() {
-                if o.role != ObjectRole::Movable || Some(i) == skip_object {
+                if Some(i) == skip_object {
                     continue;
                 }
-                for &c in &o.colliders {
+                // Movable objects and links of articulated objects (fixtures' roots are in
+                // the statics already).
+                let movable = o.role == ObjectRole::Movable;
+                let dynamic = o
+                    .colliders
+                    .iter()
+                    .filter(|_| movable)
+                    .chain(o.links.iter().flat_map(|l| l.colliders.iter()));
+                for &c in dynamic {
                     let col = &self.physics.colliders[c];
                     if let Some(pair) = check(col, &col.compute_aabb()) {
                         return Some(pair);
@@ -883,20 +1036,28 @@ impl SimWorld {
             .set_body_type(RigidBodyType::KinematicPositionBased, true);
     }
 
-    /// Pairs of objects (and the table) closer than the touching tolerance, by name, each pair
-    /// sorted.
+    /// Pairs of bodies closer than the touching tolerance, by name, each pair sorted: the
+    /// table, the task objects (with their links) and [`GRIPPER`] (both fingers).
+    /// Pairs of static bodies are not reported.
     pub fn touching_pairs(&self) -> Vec<(String, String)> {
         let tol = self.params.touching_tolerance_m as f32;
-        let mut owners: Vec<(String, Vec<ColliderHandle>)> =
-            vec![(TABLE.to_string(), vec![self.table])];
-        owners.extend(
-            self.objects
-                .iter()
-                .map(|o| (o.name.clone(), o.colliders.clone())),
-        );
+        // (name, colliders, static)
+        let mut owners: Vec<(String, Vec<ColliderHandle>, bool)> =
+            vec![(TABLE.to_string(), vec![self.table], true)];
+        owners.extend(self.objects.iter().map(|o| {
+            let is_static = o.role == ObjectRole::Fixture && o.links.is_empty();
+            (o.name.clone(), o.all_colliders().collect(), is_static)
+        }));
+        let fingers: Vec<ColliderHandle> = self
+            .links
+            .iter()
+            .filter(|l| self.finger_links.contains(&l.link))
+            .flat_map(|l| l.colliders.iter().copied())
+            .collect();
+        owners.push((GRIPPER.to_string(), fingers, false));
         let aabbs: Vec<Vec<Aabb>> = owners
             .iter()
-            .map(|(_, cs)| {
+            .map(|(_, cs, _)| {
                 cs.iter()
                     .map(|c| self.physics.colliders[*c].compute_aabb().loosened(tol))
                     .collect()
@@ -905,9 +1066,7 @@ impl SimWorld {
         let mut out = Vec::new();
         for a in 0..owners.len() {
             for b in (a + 1)..owners.len() {
-                let static_pair =
-                    |k: usize| k == 0 || self.objects[k - 1].role == ObjectRole::Fixture;
-                if static_pair(a) && static_pair(b) {
+                if owners[a].2 && owners[b].2 {
                     continue;
                 }
                 let touching = owners[a].1.iter().zip(&aabbs[a]).any(|(ca, aa)| {
@@ -926,6 +1085,24 @@ impl SimWorld {
                     let (x, y) = (owners[a].0.clone(), owners[b].0.clone());
                     out.push(if x <= y { (x, y) } else { (y, x) });
                 }
+            }
+        }
+        out
+    }
+
+    /// Positions of the joints of articulated objects, rad, by joint name (measured from the
+    /// link's pose relative to its parent, about the joint axis).
+    pub fn joint_positions(&self) -> BTreeMap<String, f64> {
+        let mut out = BTreeMap::new();
+        for (i, o) in self.objects.iter().enumerate() {
+            let parent = self.object_pose(i);
+            for l in &o.links {
+                let link = from_rapier(self.physics.bodies[l.body].position());
+                let rel = (parent * l.joint.origin.pose()).rotation.inverse() * link.rotation;
+                let axis = l.joint.axis_unit();
+                let q = rel.quaternion();
+                let s = q.imag().dot(&axis);
+                out.insert(l.joint.name.clone(), 2.0 * s.atan2(q.w));
             }
         }
         out

@@ -269,7 +269,9 @@ fn stacking_success_is_detected_for_a_scripted_success_state() {
     run(&mut s, 2);
     let st = s.task_status().unwrap();
     assert!(!st.report.success);
-    assert_eq!(st.holding(), vec!["On(cube_a, cube_b)"]);
+    // The first goal (A on B) still holds, the second (C on A) does not.
+    let first = s.task().goals[0].literal.clone();
+    assert_eq!(st.holding(), vec![first.as_str()]);
 }
 
 #[test]
