@@ -16,6 +16,15 @@ pub struct QosDuration {
     pub nsec: i64,
 }
 
+impl QosDuration {
+    /// `RMW_DURATION_INFINITE` as rosbag2 writes it: what a default rclcpp publisher offers
+    /// for deadline, lifespan and liveliness lease.
+    pub const INFINITE: Self = Self {
+        sec: 9_223_372_036,
+        nsec: 854_775_807,
+    };
+}
+
 /// One offered QoS profile (the names follow rosbag2's YAML keys and values).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Qos {
@@ -40,17 +49,18 @@ pub struct Qos {
 }
 
 impl Qos {
-    /// rclcpp's default publisher profile: keep last 10, reliable, volatile.
+    /// rclcpp's default publisher profile with history depth `depth`: keep last, reliable,
+    /// volatile, automatic liveliness, infinite deadline, lifespan and lease.
     pub fn reliable(depth: u32) -> Self {
         Self {
             history: "keep_last".into(),
             depth,
             reliability: "reliable".into(),
             durability: "volatile".into(),
-            deadline: QosDuration::default(),
-            lifespan: QosDuration::default(),
+            deadline: QosDuration::INFINITE,
+            lifespan: QosDuration::INFINITE,
             liveliness: "automatic".into(),
-            liveliness_lease_duration: QosDuration::default(),
+            liveliness_lease_duration: QosDuration::INFINITE,
             avoid_ros_namespace_conventions: false,
         }
     }
