@@ -26,6 +26,9 @@ STANDARD = [
     'geometry_msgs/msg/TwistStamped',
     'std_msgs/msg/Float64MultiArray',
     'std_msgs/msg/String',
+    'rosgraph_msgs/msg/Clock',
+    'tf2_msgs/msg/TFMessage',
+    'action_msgs/msg/GoalStatusArray',
 ]
 
 

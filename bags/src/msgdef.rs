@@ -41,7 +41,8 @@ impl MessageDefinition {
 ///
 /// Covers the project's `hitl_tamp_msgs` messages and the standard types the system records
 /// (sensor_msgs/JointState, Image, PointCloud2, geometry_msgs/PoseStamped, TwistStamped,
-/// std_msgs/Float64MultiArray, String).
+/// std_msgs/Float64MultiArray, String, rosgraph_msgs/Clock, tf2_msgs/TFMessage,
+/// action_msgs/GoalStatusArray).
 pub fn builtin() -> BTreeMap<String, MessageDefinition> {
     let hashes: BTreeMap<&str, &str> = HASHES
         .lines()
