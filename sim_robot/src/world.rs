@@ -97,7 +97,7 @@ impl Default for PhysicsParams {
             length_unit_m: 0.1,
             solver_iterations: 4,
             finger_speed_m_per_s: 0.2,
-            joint_friction_n_m: 0.05,
+            joint_friction_n_m: 0.01,
         }
     }
 }
@@ -1106,5 +1106,23 @@ impl SimWorld {
             }
         }
         out
+    }
+
+    /// Puts joint `name` of an articulated object at `q_rad` at once, at rest (for scripted
+    /// states). Returns false if no object has that joint.
+    pub fn set_joint_position(&mut self, name: &str, q_rad: f64) -> bool {
+        for i in 0..self.objects.len() {
+            let parent = self.object_pose(i);
+            let Some(l) = self.objects[i].links.iter().find(|l| l.joint.name == name) else {
+                continue;
+            };
+            let pose = to_rapier(&(parent * l.joint.link_pose(q_rad)));
+            let b = &mut self.physics.bodies[l.body];
+            b.set_position(pose, true);
+            b.set_linvel(Vector::ZERO, true);
+            b.set_angvel(Vector::ZERO, true);
+            return true;
+        }
+        false
     }
 }
