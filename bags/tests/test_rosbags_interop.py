@@ -228,3 +228,35 @@ def test_same_bag_as_rosbags_writer(bins: Path, tmp_path: Path) -> None:
         assert [(c.topic, t, raw) for c, t, raw in ra.messages()] == [
             (c.topic, t, raw) for c, t, raw in rb.messages()
         ]
+
+
+def test_sigkilled_writer_reindexed_reads_in_rosbags(bins: Path, tmp_path: Path) -> None:
+    """kill -9 a real-time writer mid-way; after `hitl_bags reindex` rosbags reads every
+    message logged at least 1 s before the last write the writer reported."""
+    bag = tmp_path / 'killed'
+    child = subprocess.Popen(
+        [str(bins / 'bags_testbin'), 'write', str(bag), '--seconds', '20', '--realtime',
+         '--custom', 'task=square'],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    times: list[int] = []
+    try:
+        assert child.stdout is not None
+        for line in child.stdout:
+            times.append(int(line.split()[2]))
+            if len(times) >= 300:
+                break
+    finally:
+        child.kill()  # SIGKILL
+        child.wait(timeout=TIMEOUT_S)
+    assert child.returncode == -9
+    must_have = sum(1 for t in times if t + 10**9 <= times[-1])
+    assert must_have > 100
+    out = run(bins, 'hitl_bags', 'reindex', str(bag))
+    assert out.returncode == 0, out.stderr
+    listed, deserialized, _ = read_with_rosbags(bag)
+    assert listed == deserialized
+    assert sum(deserialized.values()) >= must_have
+    doc = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
+    assert doc['rosbag2_bagfile_information']['custom_data'] == {'task': 'square'}
