@@ -1,11 +1,9 @@
 //! Reading rosbag2 MCAP bag directories (ours, `ros2 bag record`'s and `rosbags`').
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs;
 use std::path::{Path, PathBuf};
-
-use mcap::read::Options;
 
 use crate::encoder::{QOS_KEY, TYPE_HASH_KEY};
 use crate::metadata::BagMetadata;
@@ -130,12 +128,13 @@ impl ChannelInfo {
     }
 }
 
-/// An opened bag: its metadata and storage files (loaded in memory).
+/// An opened bag: its metadata and the paths of its storage files, which are read as
+/// streams (never whole into memory).
 #[derive(Debug)]
 pub struct BagReader {
     dir: PathBuf,
     metadata: BagMetadata,
-    files: Vec<(PathBuf, Vec<u8>)>,
+    files: Vec<PathBuf>,
 }
 
 /// Reads and parses `dir/metadata.yaml`.
@@ -154,8 +153,150 @@ pub fn read_metadata(dir: &Path) -> Result<BagMetadata, ReadError> {
     BagMetadata::from_yaml(&text).map_err(|source| ReadError::Metadata { path, source })
 }
 
+/// One record of interest met while streaming an MCAP file.
+enum Item {
+    Channel(ChannelInfo),
+    Message(BagMessage<'static>),
+}
+
+/// Streams the records of one MCAP file (chunks decompressed), keeping the schemas and
+/// channels seen so far.
+struct RecordStream {
+    path: PathBuf,
+    file: fs::File,
+    reader: mcap::sans_io::linear_reader::LinearReader,
+    schemas: HashMap<u16, (String, String, String)>,
+    channels: HashMap<u16, (String, String)>,
+    done: bool,
+}
+
+impl RecordStream {
+    fn open(path: &Path) -> Result<Self, ReadError> {
+        let file = fs::File::open(path).map_err(|source| ReadError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let len = file
+            .metadata()
+            .map_err(|source| ReadError::Io {
+                path: path.to_owned(),
+                source,
+            })?
+            .len();
+        // No record is longer than the file: this turns a corrupt length into an error (the
+        // reader would otherwise overflow on it).
+        let options = mcap::sans_io::linear_reader::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(usize::try_from(len).unwrap_or(usize::MAX));
+        Ok(Self {
+            path: path.to_owned(),
+            file,
+            reader: mcap::sans_io::linear_reader::LinearReader::new_with_options(options),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            done: false,
+        })
+    }
+
+    fn mcap_err(&self, source: mcap::McapError) -> ReadError {
+        ReadError::Mcap {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    fn next_item(&mut self) -> Result<Option<Item>, ReadError> {
+        use mcap::records::Record;
+        use mcap::sans_io::linear_reader::LinearReadEvent;
+        use std::io::Read;
+        while !self.done {
+            let Some(event) = self.reader.next_event() else {
+                self.done = true;
+                break;
+            };
+            let record = match event {
+                Err(e) => {
+                    self.done = true;
+                    return Err(self.mcap_err(e));
+                }
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let read = self.file.read(self.reader.insert(need));
+                    match read {
+                        Ok(n) => self.reader.notify_read(n),
+                        Err(source) => {
+                            self.done = true;
+                            return Err(ReadError::Io {
+                                path: self.path.clone(),
+                                source,
+                            });
+                        }
+                    }
+                    continue;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    match mcap::parse_record(opcode, data) {
+                        Ok(r) => r.into_owned(),
+                        Err(e) => {
+                            self.done = true;
+                            return Err(self.mcap_err(e));
+                        }
+                    }
+                }
+            };
+            match record {
+                Record::Schema { header, data } => {
+                    let text = String::from_utf8_lossy(&data).into_owned();
+                    self.schemas
+                        .insert(header.id, (header.name, header.encoding, text));
+                }
+                Record::Channel(ch) => {
+                    let (type_name, encoding, text) =
+                        self.schemas.get(&ch.schema_id).cloned().unwrap_or_default();
+                    self.channels
+                        .insert(ch.id, (ch.topic.clone(), type_name.clone()));
+                    let offered_qos_profiles =
+                        qos::from_yaml(ch.metadata.get(QOS_KEY).map_or("", String::as_str))
+                            .map_err(|source| ReadError::Qos {
+                                path: self.path.clone(),
+                                topic: ch.topic.clone(),
+                                source,
+                            })?;
+                    return Ok(Some(Item::Channel(ChannelInfo {
+                        topic: ch.topic,
+                        type_name,
+                        schema_encoding: encoding,
+                        definition: text,
+                        message_encoding: ch.message_encoding,
+                        offered_qos_profiles,
+                        type_hash: ch.metadata.get(TYPE_HASH_KEY).cloned().unwrap_or_default(),
+                    })));
+                }
+                Record::Message { header, data } => {
+                    let Some((topic, type_name)) = self.channels.get(&header.channel_id).cloned()
+                    else {
+                        self.done = true;
+                        return Err(self.mcap_err(mcap::McapError::UnknownChannel(
+                            header.sequence,
+                            header.channel_id,
+                        )));
+                    };
+                    return Ok(Some(Item::Message(BagMessage {
+                        topic,
+                        type_name,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data: Cow::Owned(data.into_owned()),
+                    })));
+                }
+                _ => {}
+            }
+        }
+        Ok(None)
+    }
+}
+
 impl BagReader {
-    /// Opens a bag directory: parses `metadata.yaml` and loads every file it lists.
+    /// Opens a bag directory: parses `metadata.yaml` and checks that every file it lists exists.
     pub fn open(dir: impl AsRef<Path>) -> Result<Self, ReadError> {
         let dir = dir.as_ref().to_owned();
         let metadata = read_metadata(&dir)?;
@@ -172,11 +313,10 @@ impl BagReader {
                 .file_name()
                 .map_or_else(|| rel.into(), PathBuf::from);
             let path = dir.join(name);
-            let bytes = fs::read(&path).map_err(|source| ReadError::Io {
-                path: path.clone(),
-                source,
-            })?;
-            files.push((path, bytes));
+            if let Err(source) = fs::metadata(&path) {
+                return Err(ReadError::Io { path, source });
+            }
+            files.push(path);
         }
         Ok(Self {
             dir,
@@ -195,68 +335,55 @@ impl BagReader {
         &self.metadata
     }
 
-    /// The channels of every storage file (from the summary, else by a linear scan).
+    /// The storage files.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    /// The channels of every storage file (one per topic and type), by reading the files.
     pub fn channels(&self) -> Result<Vec<ChannelInfo>, ReadError> {
         let mut out: BTreeMap<(String, String), ChannelInfo> = BTreeMap::new();
-        for (path, bytes) in &self.files {
-            let mcap_err = |source| ReadError::Mcap {
-                path: path.clone(),
-                source,
-            };
-            match mcap::Summary::read(bytes).map_err(mcap_err)? {
-                Some(summary) => {
-                    for ch in summary.channels.values() {
-                        let info = ChannelInfo::from_channel(path, ch)?;
-                        out.entry((info.topic.clone(), info.type_name.clone()))
-                            .or_insert(info);
-                    }
-                }
-                None => {
-                    for msg in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
-                        let msg = msg.map_err(|source| ReadError::Mcap {
-                            path: path.clone(),
-                            source,
-                        })?;
-                        let info = ChannelInfo::from_channel(path, &msg.channel)?;
-                        out.entry((info.topic.clone(), info.type_name.clone()))
-                            .or_insert(info);
-                    }
+        for path in &self.files {
+            let mut stream = RecordStream::open(path)?;
+            while let Some(item) = stream.next_item()? {
+                if let Item::Channel(info) = item {
+                    out.entry((info.topic.clone(), info.type_name.clone()))
+                        .or_insert(info);
                 }
             }
         }
         Ok(out.into_values().collect())
     }
 
-    /// Every message, file by file in file order (log-time order within our files).
+    /// Every message, file by file in file order (log-time order within our files), streamed.
+    /// After an error the iterator ends.
     pub fn messages(&self) -> impl Iterator<Item = Result<BagMessage<'static>, ReadError>> + '_ {
-        self.files.iter().flat_map(|(path, bytes)| {
-            let stream =
-                mcap::MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into());
-            let items: Box<dyn Iterator<Item = Result<BagMessage<'static>, ReadError>>> =
-                match stream {
-                    Err(source) => Box::new(std::iter::once(Err(ReadError::Mcap {
-                        path: path.clone(),
-                        source,
-                    }))),
-                    Ok(stream) => Box::new(stream.map(move |m| {
-                        let m = m.map_err(|source| ReadError::Mcap {
-                            path: path.clone(),
-                            source,
-                        })?;
-                        Ok(BagMessage {
-                            topic: m.channel.topic.clone(),
-                            type_name: m
-                                .channel
-                                .schema
-                                .as_ref()
-                                .map_or_else(String::new, |s| s.name.clone()),
-                            log_time_ns: m.log_time,
-                            publish_time_ns: m.publish_time,
-                            data: m.data,
-                        })
-                    })),
-                };
-            items
+        let mut files = self.files.iter();
+        let mut current: Option<RecordStream> = None;
+        let mut failed = false;
+        std::iter::from_fn(move || loop {
+            if failed {
+                return None;
+            }
+            if current.is_none() {
+                match RecordStream::open(files.next()?) {
+                    Ok(s) => current = Some(s),
+                    Err(e) => {
+                        failed = true;
+                        return Some(Err(e));
+                    }
+                }
+            }
+            let stream = current.as_mut()?;
+            match stream.next_item() {
+                Ok(Some(Item::Message(m))) => return Some(Ok(m)),
+                Ok(Some(Item::Channel(_))) => {}
+                Ok(None) => current = None,
+                Err(e) => {
+                    failed = true;
+                    return Some(Err(e));
+                }
+            }
         })
     }
 

@@ -67,3 +67,35 @@ fn message_bytes_and_times() {
         .collect();
     assert_eq!(js, (0..20).map(|i| t0 + i * 10_000_000).collect::<Vec<_>>());
 }
+
+#[test]
+fn damaged_files_give_errors_not_panics() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbags_v9");
+    let tmp = tempfile::tempdir().unwrap();
+    for name in ["metadata.yaml", "rosbags_v9.mcap"] {
+        std::fs::copy(src.join(name), tmp.path().join(name)).unwrap();
+    }
+    let mcap = tmp.path().join("rosbags_v9.mcap");
+    let good = std::fs::read(&mcap).unwrap();
+    // Smashed summary and footer (huge record lengths).
+    let mut smashed = good.clone();
+    let n = smashed.len();
+    smashed[n - 40..].fill(0xff);
+    std::fs::write(&mcap, &smashed).unwrap();
+    let bag = BagReader::open(tmp.path()).unwrap();
+    assert!(matches!(
+        bag.channels(),
+        Err(bags::reader::ReadError::Mcap { .. })
+    ));
+    // Truncated mid-record: the messages before the cut, then one error, then the end.
+    std::fs::write(&mcap, &good[..good.len() / 2]).unwrap();
+    let items: Vec<_> = bag.messages().collect();
+    assert!(items.last().unwrap().is_err());
+    assert!(items[..items.len() - 1].iter().all(Result::is_ok));
+    // A missing file fails at open.
+    std::fs::remove_file(&mcap).unwrap();
+    assert!(matches!(
+        BagReader::open(tmp.path()),
+        Err(bags::reader::ReadError::Io { .. })
+    ));
+}
