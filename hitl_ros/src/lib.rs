@@ -8,7 +8,9 @@
 //!   checked values from `-p` and params files;
 //! - [`config`]: a node's whole start-up configuration ([`config::init`]), `--help`;
 //! - [`domain`]: the domain id from `ROS_DOMAIN_ID`;
-//! - [`isolation`]: the guard that keeps test and demo participants off real networks.
+//! - [`isolation`]: the guard that keeps test and demo participants off real networks;
+//! - [`convert`]: message ↔ `hitl_core` conversions (poses, twists, joint states, objects), with
+//!   the validation every node needs at its edge.
 //!
 //! DDS parts (feature `ros2-client`, on by default): `qos` presets, `node` (context and node
 //! creation from a [`config::NodeConfig`], logging set-up) and `testing` (the same behind the
@@ -20,6 +22,7 @@
 
 pub mod args;
 pub mod config;
+pub mod convert;
 pub mod domain;
 pub mod isolation;
 pub mod names;
