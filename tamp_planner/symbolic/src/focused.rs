@@ -91,13 +91,17 @@ pub struct PlannerConfig {
     pub balance: f64,
     /// Estimated search cost per ground action and per expanded state, seconds.
     pub search_unit_s: f64,
+    /// How many times a generator that fails on a plan skeleton is called again at once (each
+    /// call with the next call index and seed) before its instance is disabled; 0 disables at
+    /// the first failure (PDDLStream's plain adaptive behaviour).
+    pub retries: u32,
     /// Most optimistic stream instances per iteration (a guard against blow-up).
     pub max_optimistic_instances: usize,
 }
 
 impl Default for PlannerConfig {
     /// 2 s budget, seed 0, complexity 0…12, GBFS + h_FF, balance 1 with 1 µs search units,
-    /// 20 000 instances.
+    /// 2 retries, 20 000 instances.
     fn default() -> Self {
         Self {
             time_budget_s: 2.0,
@@ -107,6 +111,7 @@ impl Default for PlannerConfig {
             search: SearchConfig::default(),
             balance: 1.0,
             search_unit_s: 1e-6,
+            retries: 2,
             max_optimistic_instances: 20_000,
         }
     }
@@ -233,6 +238,8 @@ pub struct PlanStats {
     pub optimistic_instances: usize,
     /// Ground actions of the final search.
     pub ground_actions: usize,
+    /// Stream calls made eagerly to balance sampling against search (part of `stream_calls`).
+    pub eager_calls: usize,
 }
 
 /// A plan.
@@ -538,6 +545,9 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                     }
                     continue;
                 }
+                if Instant::now() > deadline {
+                    return Err(self.timeout(k));
+                }
                 let key = (inst.stream, inputs.clone());
                 let st = self.instances.entry(key.clone()).or_default().clone();
                 if st.test_passed {
@@ -547,31 +557,48 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                     failed = true;
                     break;
                 }
-                let mut seed = mix(self.cfg.seed ^ mix(inst.stream as u64 + 1));
-                for &o in &inputs {
-                    seed = hash_str(seed, self.objs[o].label());
-                }
-                seed = mix(seed ^ st.calls as u64);
-                let call = StreamCall {
-                    stream: &stream.name,
-                    inputs: inputs
-                        .iter()
-                        .map(|&o| match &self.objs[o] {
-                            Obj::Real { value, .. } => ObjRef::Value(value),
-                            other => ObjRef::Named(other.label()),
-                        })
-                        .collect(),
-                    call_index: st.calls,
-                    seed,
+                // Call the stream; a failed generator is re-sampled up to `retries` times
+                // before its instance is disabled.
+                let mut attempt = 0;
+                let result = loop {
+                    let calls = self.instances[&key].calls;
+                    let mut seed = mix(self.cfg.seed ^ mix(inst.stream as u64 + 1));
+                    for &o in &inputs {
+                        seed = hash_str(seed, self.objs[o].label());
+                    }
+                    seed = mix(seed ^ calls as u64);
+                    let call = StreamCall {
+                        stream: &stream.name,
+                        inputs: inputs
+                            .iter()
+                            .map(|&o| match &self.objs[o] {
+                                Obj::Real { value, .. } => ObjRef::Value(value),
+                                other => ObjRef::Named(other.label()),
+                            })
+                            .collect(),
+                        call_index: calls,
+                        seed,
+                    };
+                    let ts = Instant::now();
+                    let result = ev.evaluate(&call);
+                    self.sampling_effort_s += ev.expected_time_s(&stream.name);
+                    self.stats.sampling_s += ts.elapsed().as_secs_f64();
+                    self.stats.stream_calls += 1;
+                    self.instances.get_mut(&key).expect("inserted above").calls += 1;
+                    match result {
+                        StreamResult::Failure
+                            if !stream.is_test()
+                                && attempt < self.cfg.retries
+                                && Instant::now() <= deadline =>
+                        {
+                            self.stats.failed_calls += 1;
+                            attempt += 1;
+                        }
+                        r => break r,
+                    }
                 };
-                let ts = Instant::now();
-                let result = ev.evaluate(&call);
-                self.sampling_effort_s += ev.expected_time_s(&stream.name);
-                self.stats.sampling_s += ts.elapsed().as_secs_f64();
-                self.stats.stream_calls += 1;
                 let complexity = inst.complexity;
                 let st = self.instances.get_mut(&key).expect("inserted above");
-                st.calls += 1;
                 match result {
                     StreamResult::Success(values) => {
                         if values.len() != stream.outputs.len() {
@@ -797,6 +824,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
             self.sampling_effort_s += ev.expected_time_s(&stream.name);
             self.stats.sampling_s += ts.elapsed().as_secs_f64();
             self.stats.stream_calls += 1;
+            self.stats.eager_calls += 1;
             let complexity = self.input_complexity(key.0, &key.1) + 1 + st.calls;
             self.instances.get_mut(&key).expect("listed").calls += 1;
             match result {

@@ -152,7 +152,12 @@ fn failing_first_samples_raise_the_complexity_and_still_solve() {
         streams: &s,
         problem: &p,
     };
-    let base = solve(tp, &mut FakeEvaluator::new(&s), &PlannerConfig::default()).unwrap();
+    // No in-place retries: each failure disables the instance and forces a replan.
+    let cfg = PlannerConfig {
+        retries: 0,
+        ..PlannerConfig::default()
+    };
+    let base = solve(tp, &mut FakeEvaluator::new(&s), &cfg).unwrap();
     for stream in [
         "pre-attach-kinematics",
         "plan-holding-motion",
@@ -160,9 +165,15 @@ fn failing_first_samples_raise_the_complexity_and_still_solve() {
     ] {
         let mut ev = FakeEvaluator::new(&s);
         ev.fail_first.insert(stream.into(), 3);
-        let sol = solve(tp, &mut ev, &PlannerConfig::default()).unwrap();
-        assert_eq!(names(&sol), names(&base), "{stream}");
-        assert!(sol.stats.failed_calls >= 3, "{stream}: {:?}", sol.stats);
+        let sol = solve(tp, &mut ev, &cfg).unwrap();
+        let last = sol.actions.last().unwrap();
+        assert!(
+            last.human && last.name == "attach",
+            "{stream}: {:?}",
+            show(&sol)
+        );
+        assert_eq!(sol.actions.iter().filter(|a| a.human).count(), 1);
+        assert_eq!(sol.stats.failed_calls, 3, "{stream}: {:?}", sol.stats);
         assert!(
             sol.stats.complexity > base.stats.complexity,
             "{stream}: {:?} vs {:?}",
@@ -170,15 +181,55 @@ fn failing_first_samples_raise_the_complexity_and_still_solve() {
             base.stats
         );
         assert!(sol.stats.iterations > base.stats.iterations);
-        // A failed instance is disabled: the same inputs are not retried at the same bound,
-        // so each failure is followed by a call on other inputs or after the bound rose.
+        // A failed instance is disabled: at the same bound, the same inputs are not called again.
         let calls: Vec<_> = ev.log.iter().filter(|c| c.0 == stream).collect();
         assert!(
             calls.len() >= 4 && calls.last().unwrap().3,
             "{stream}: {calls:?}"
         );
+        for (i, c) in calls.iter().enumerate() {
+            if !c.3 {
+                let again = calls[i + 1..].iter().find(|x| x.1 == c.1);
+                assert!(again.is_none_or(|x| x.2 > c.2), "{stream}: {calls:?}");
+            }
+        }
         simulate(&d, &p, &sol).unwrap();
     }
+}
+
+#[test]
+fn retries_resample_on_the_same_skeleton() {
+    let (d, s, p) = load("square.pddl");
+    let tp = TampProblem {
+        domain: &d,
+        streams: &s,
+        problem: &p,
+    };
+    let cfg = PlannerConfig {
+        retries: 2,
+        ..PlannerConfig::default()
+    };
+    let base = solve(tp, &mut FakeEvaluator::new(&s), &cfg).unwrap();
+    let mut ev = FakeEvaluator::new(&s);
+    ev.fail_first.insert("plan-holding-motion".into(), 2);
+    let sol = solve(tp, &mut ev, &cfg).unwrap();
+    assert_eq!(names(&sol), names(&base));
+    assert_eq!(
+        sol.stats.iterations, base.stats.iterations,
+        "no replanning needed"
+    );
+    assert_eq!(sol.stats.failed_calls, 2);
+    let calls: Vec<u32> = ev
+        .log
+        .iter()
+        .filter(|c| c.0 == "plan-holding-motion")
+        .map(|c| c.2)
+        .collect();
+    assert_eq!(
+        calls,
+        [0, 1, 2],
+        "the same instance, called again with the next call index"
+    );
 }
 
 #[test]
@@ -324,4 +375,30 @@ fn a_held_object_is_attached_without_picking() {
     assert_eq!(names(&sol), ["move-holding", "attach"], "{:?}", show(&sol));
     assert_eq!(sol.actions[1].args[1], Arg::Named("g0".into()));
     simulate(&d, &p, &sol).unwrap();
+}
+
+#[test]
+fn balance_controls_eager_sampling() {
+    let (d, s, p) = load("square.pddl");
+    let tp = TampProblem {
+        domain: &d,
+        streams: &s,
+        problem: &p,
+    };
+    let run = |balance: f64| {
+        let mut ev = FakeEvaluator::new(&s);
+        ev.fail_first.insert("pre-attach-kinematics".into(), 4);
+        let cfg = PlannerConfig {
+            balance,
+            ..PlannerConfig::default()
+        };
+        let sol = solve(tp, &mut ev, &cfg).unwrap();
+        simulate(&d, &p, &sol).unwrap();
+        sol.stats
+    };
+    let lazy = run(0.0);
+    assert_eq!(lazy.eager_calls, 0, "{lazy:?}");
+    let eager = run(1e9);
+    assert!(eager.eager_calls > 0, "{eager:?}");
+    assert!(eager.stream_calls > eager.eager_calls);
 }
