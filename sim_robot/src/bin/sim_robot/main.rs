@@ -485,3 +485,60 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn help_lists_every_parameter_with_units() {
+        let Startup::Help(text) =
+            config::init_from(&spec(), ["--help"], None, |_| unreachable!()).unwrap()
+        else {
+            panic!("--help gives help")
+        };
+        for name in [
+            "task",
+            "seed",
+            "noise_level",
+            "time_scale",
+            "front_points_rate_hz",
+        ] {
+            assert!(text.contains(name), "{name} missing from:\n{text}");
+        }
+        assert!(text.contains("Hz"));
+    }
+
+    #[test]
+    fn parameters_reach_the_simulator_configuration() {
+        let args = [
+            "--ros-args",
+            "-p",
+            "cloud_width:=320",
+            "-p",
+            "image_size:=64",
+            "-p",
+            "stale_timeout_s:=0.2",
+            "-p",
+            "physics_substeps:=20",
+        ];
+        let Startup::Run(config) =
+            config::init_from(&spec(), args, None, |_| unreachable!()).unwrap()
+        else {
+            panic!("no --help")
+        };
+        let c = sim_config(config.params()).unwrap();
+        assert_eq!(c.front_cloud_camera.width, 320);
+        assert_eq!(c.wrist_image_camera.height, 64);
+        assert_eq!(c.osc.stale_timeout_s, 0.2);
+        assert_eq!(c.substeps, 20);
+        // Out of range is refused at start-up.
+        let bad = config::init_from(
+            &spec(),
+            ["--ros-args", "-p", "noise_level:=3"],
+            None,
+            |_| unreachable!(),
+        );
+        assert!(bad.is_err());
+    }
+}
