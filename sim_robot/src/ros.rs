@@ -1,7 +1,10 @@
 //! Conversions between the simulator's types and the ROS messages of the `sim_robot` node
-//! (feature `node`). Pure functions: the node binary does the DDS side.
+//! (feature `node`). Pure functions: the node binary does the DDS side. Poses, joint states and
+//! object states go through `hitl_ros::convert` (the conversions every node shares); what is
+//! here is specific to this node (its messages' layouts, task literals, clouds, images).
 
-use hitl_core::se3::{pose_to_xyz_quat_xyzw, Pose};
+use hitl_core::se3::Pose;
+use hitl_ros::convert::{joint_state_to_msg, object_state_to_msg, pose_to_msg};
 use hitl_tamp_msgs::msg;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
     builtin_interfaces::msg::Time, geometry_msgs::msg as geometry_msgs,
@@ -41,40 +44,19 @@ pub fn header(stamp: Time, frame_id: &str) -> Header {
     }
 }
 
-/// A pose message.
-pub fn pose_msg(pose: &Pose) -> geometry_msgs::Pose {
-    let (p, q) = pose_to_xyz_quat_xyzw(pose);
-    geometry_msgs::Pose {
-        position: geometry_msgs::Point {
-            x: p[0],
-            y: p[1],
-            z: p[2],
-        },
-        orientation: geometry_msgs::Quaternion {
-            x: q[0],
-            y: q[1],
-            z: q[2],
-            w: q[3],
-        },
-    }
-}
-
-/// `joint_states`.
+/// `joint_states`: [`JOINT_NAMES`], positions and velocities, no efforts.
 pub fn joint_state_msg(js: &JointState, header: Header) -> sensor_msgs::JointState {
-    sensor_msgs::JointState {
-        header,
-        name: JOINT_NAMES.iter().map(|n| n.to_string()).collect(),
-        position: js.position.to_vec(),
-        velocity: js.velocity.to_vec(),
-        effort: Vec::new(),
-    }
+    let mut m = joint_state_to_msg(header.stamp, &JOINT_NAMES, &js.position, &js.velocity)
+        .expect("9 names, 9 positions, 9 velocities");
+    m.header.frame_id = header.frame_id;
+    m
 }
 
 /// `ee_pose`.
 pub fn pose_stamped_msg(pose: &Pose, header: Header) -> geometry_msgs::PoseStamped {
     geometry_msgs::PoseStamped {
         header,
-        pose: pose_msg(pose),
+        pose: pose_to_msg(pose),
     }
 }
 
@@ -86,14 +68,8 @@ pub fn objects_msg(objects: &[ObjectReport], header: Header) -> msg::ObjectState
         objects: objects
             .iter()
             .map(|o| msg::ObjectState {
-                name: o.name.clone(),
-                kind: o.name.clone(),
-                pose: pose_msg(&o.pose_in_base),
-                status: msg::ObjectState::VISIBLE,
-                confidence: 1.0,
-                fitness: 1.0,
-                inlier_rmse_m: 0.0,
                 mean_rgb: [o.rgba[0] as f32, o.rgba[1] as f32, o.rgba[2] as f32],
+                ..object_state_to_msg(&o.name, &o.name, &o.pose_in_base)
             })
             .collect(),
     }
@@ -200,6 +176,31 @@ mod tests {
         let t = time_from_s(0.999_999_999_9);
         assert_eq!((t.sec, t.nanosec), (1, 0));
         assert_eq!(time_from_s(-3.0).sec, 0);
+    }
+
+    #[test]
+    fn joint_states_and_objects_carry_names_frames_and_colours() {
+        let js = JointState {
+            position: [0.1; 9],
+            velocity: [0.0; 9],
+        };
+        let m = joint_state_msg(&js, header(time_from_s(2.0), "x"));
+        assert_eq!(m.name[8], "panda_finger_joint2");
+        assert_eq!((m.header.stamp.sec, m.header.frame_id.as_str()), (2, "x"));
+        let o = ObjectReport {
+            name: "cube_a".into(),
+            role: hitl_core::task::ObjectRole::Movable,
+            pose_in_base: Pose::translation(0.1, 0.2, 0.3),
+            rgba: [0.9, 0.1, 0.1, 1.0],
+        };
+        let m = objects_msg(&[o], header(time_from_s(0.0), "panda_link0"));
+        let s = &m.objects[0];
+        assert_eq!(
+            (s.name.as_str(), s.status),
+            ("cube_a", msg::ObjectState::VISIBLE)
+        );
+        assert_eq!((s.confidence, s.mean_rgb[0]), (1.0, 0.9));
+        assert_eq!(s.pose.position.z, 0.3);
     }
 
     #[test]

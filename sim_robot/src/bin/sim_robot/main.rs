@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::convert::twist_from_msg;
 use hitl_ros::isolation::Isolation;
 use hitl_ros::node::{create_node, init_logging, RosNode};
 use hitl_ros::params::{ParamDecl, Params};
@@ -367,17 +368,15 @@ fn run() -> Result<ExitCode> {
             log_drop(sim.command_joint_positions(&m.data));
         }
         while let Ok(Some((m, _))) = io.twist_cmd.take() {
-            let t = &m.twist;
-            let twist = [
-                t.linear.x,
-                t.linear.y,
-                t.linear.z,
-                t.angular.x,
-                t.angular.y,
-                t.angular.z,
-            ];
-            let now = sim.time_s();
-            log_drop(sim.command_twist(&twist, now));
+            match twist_from_msg(&m.twist) {
+                Ok(t) => {
+                    let [lx, ly, lz] = t.linear_m_per_s;
+                    let [ax, ay, az] = t.angular_rad_per_s;
+                    let now = sim.time_s();
+                    log_drop(sim.command_twist(&[lx, ly, lz, ax, ay, az], now));
+                }
+                Err(e) => log::warn!("osc_controller: {e}; command dropped"),
+            }
         }
         while let Ok(Some((m, _))) = io.gripper_cmd.take() {
             log_drop(sim.command_gripper(&m.data));
