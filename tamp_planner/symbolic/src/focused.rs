@@ -930,7 +930,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                     &mut tuples,
                 );
                 for inputs in tuples {
-                    if !seen.insert((si, inputs.clone())) {
+                    if seen.contains(&(si, inputs.clone())) {
                         continue;
                     }
                     let all_real = inputs
@@ -971,9 +971,12 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                         }
                     }
                     let c = c_in + 1 + st.calls;
+                    // Over the bound now, but a cheaper producer of a domain fact may still
+                    // appear in a later round, so the tuple is not marked as seen.
                     if c > k || insts.len() + created.len() >= self.cfg.max_optimistic_instances {
                         continue;
                     }
+                    seen.insert((si, inputs.clone()));
                     created.push((si, inputs, c, producers));
                 }
             }

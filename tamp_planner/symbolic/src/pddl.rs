@@ -711,6 +711,7 @@ pub fn parse_problem(file: &str, text: &str, domain: &Domain) -> Result<Problem,
     };
     let mut init_e = None;
     let mut goal_e = None;
+    let mut objects_loc = top[0].location().clone();
     for s in sections {
         let items = list_of(s, "a problem section")?;
         let key = items
@@ -732,7 +733,10 @@ pub fn parse_problem(file: &str, text: &str, domain: &Domain) -> Result<Problem,
                 }
                 p.domain_name = n.to_string();
             }
-            ":objects" => p.objects = typed_list(&items[1..], false)?,
+            ":objects" => {
+                p.objects = typed_list(&items[1..], false)?;
+                objects_loc = s.location().clone();
+            }
             ":init" => init_e = Some(&items[1..]),
             ":goal" => {
                 if items.len() != 2 {
@@ -765,7 +769,7 @@ pub fn parse_problem(file: &str, text: &str, domain: &Domain) -> Result<Problem,
     for (o, t) in &p.objects {
         if t != OBJECT_TYPE && !domain.types.iter().any(|(n, _)| n == t) {
             return Err(err(
-                top[0].location(),
+                &objects_loc,
                 format!("object '{o}' has unknown type '{t}'"),
             ));
         }

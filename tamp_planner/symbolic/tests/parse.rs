@@ -180,8 +180,9 @@ fn problem_good_and_bad() {
     assert!(e.message.contains("variable '?x' in :init"), "{e}");
     let e = bad("(define (problem p) (:domain t) (:objects a - block) (:init))");
     assert!(e.message.contains("no (:goal"), "{e}");
-    let e = bad("(define (problem p) (:domain t) (:objects a - crate) (:goal (and)))");
+    let e = bad("(define (problem p) (:domain t)\n (:objects a - crate) (:goal (and)))");
     assert!(e.message.contains("unknown type 'crate'"), "{e}");
+    assert_eq!(at(&e), ("p.pddl", 2, 2));
 }
 
 #[test]
