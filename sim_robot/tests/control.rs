@@ -217,3 +217,35 @@ fn same_seed_and_commands_give_the_same_trajectory_bit_for_bit() {
     let c = scripted_episode(12);
     assert_ne!(a, c, "another seed gives another scene");
 }
+
+#[test]
+fn osc_respects_joint_limits_and_stays_finite_at_the_edge_of_the_workspace() {
+    // Reach far out and up for 8 s: the arm runs into its singular stretched pose and its
+    // joint limits; the OSC damps and stops joints, never leaving the limits.
+    let mut s = sim("stack_three", 1);
+    use_osc(&mut s);
+    let limits = s.controllers().limits().clone();
+    let mut damped_or_limited = false;
+    for _ in 0..160 {
+        let t = s.time_s();
+        s.command_twist(&[0.3, 0.1, 0.3, 0.0, 0.0, 0.5], t).unwrap();
+        s.step();
+        let q = s.world().q_arm();
+        for i in 0..ARM_DOF {
+            assert!(q[i].is_finite());
+            assert!(
+                q[i] >= limits.lower_rad[i] && q[i] <= limits.upper_rad[i],
+                "joint {i} at {} outside [{}, {}]",
+                q[i],
+                limits.lower_rad[i],
+                limits.upper_rad[i]
+            );
+        }
+        let st = s.controllers().osc_status();
+        damped_or_limited |= st.damped || st.at_limit;
+    }
+    assert!(
+        damped_or_limited,
+        "the stretch reached neither a singularity nor a limit"
+    );
+}
