@@ -230,13 +230,11 @@ fn osc_respects_joint_limits_and_stays_finite_at_the_edge_of_the_workspace() {
         let t = s.time_s();
         s.command_twist(&[0.3, 0.1, 0.3, 0.0, 0.0, 0.5], t).unwrap();
         s.step();
-        let q = s.world().q_arm();
-        for i in 0..ARM_DOF {
-            assert!(q[i].is_finite());
+        for (i, q) in s.world().q_arm().iter().enumerate() {
+            assert!(q.is_finite());
             assert!(
-                q[i] >= limits.lower_rad[i] && q[i] <= limits.upper_rad[i],
-                "joint {i} at {} outside [{}, {}]",
-                q[i],
+                *q >= limits.lower_rad[i] && *q <= limits.upper_rad[i],
+                "joint {i} at {q} outside [{}, {}]",
                 limits.lower_rad[i],
                 limits.upper_rad[i]
             );
