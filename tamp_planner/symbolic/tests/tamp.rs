@@ -402,3 +402,61 @@ fn balance_controls_eager_sampling() {
     assert!(eager.eager_calls > 0, "{eager:?}");
     assert!(eager.stream_calls > eager.eager_calls);
 }
+
+/// Returns one value too many from every generator.
+struct WrongArity;
+
+impl tamp_symbolic::StreamEvaluator for WrongArity {
+    type Value = u32;
+    fn evaluate(
+        &mut self,
+        _call: &tamp_symbolic::StreamCall<'_, u32>,
+    ) -> tamp_symbolic::StreamResult<u32> {
+        tamp_symbolic::StreamResult::Success(vec![1, 2, 3])
+    }
+}
+
+#[test]
+fn an_evaluator_returning_the_wrong_arity_is_an_invalid_request_not_a_panic() {
+    let (d, s, p) = load("square.pddl");
+    let r = solve(
+        TampProblem {
+            domain: &d,
+            streams: &s,
+            problem: &p,
+        },
+        &mut WrongArity,
+        &PlannerConfig::default(),
+    );
+    match r {
+        Err(PlanError::Invalid(m)) => assert!(m.contains("declares 1 output"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn a_goal_naming_an_unknown_object_is_invalid() {
+    let (d, s, _) = load("square.pddl");
+    // The parser accepts domain constants and problem objects only; build the goal by hand.
+    let mut p = parse_problem(
+        "g.pddl",
+        "(define (problem g) (:domain hitl-tamp) (:objects nut - movable peg - fixture q0)
+           (:init (AtConf q0) (Empty)) (:goal (Attached nut peg)))",
+        &d,
+    )
+    .unwrap();
+    p.objects.retain(|(n, _)| n != "peg");
+    let r = solve(
+        TampProblem {
+            domain: &d,
+            streams: &s,
+            problem: &p,
+        },
+        &mut FakeEvaluator::new(&s),
+        &PlannerConfig::default(),
+    );
+    assert!(
+        matches!(&r, Err(PlanError::Invalid(m)) if m.contains("peg")),
+        "{r:?}"
+    );
+}
