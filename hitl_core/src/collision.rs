@@ -22,7 +22,7 @@
 //! the robot links it is not allowed to touch, and is not checked against itself in the
 //! environment.
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 use crate::geometry::{Aabb, Shape, ShapeError, Sphere};
 use crate::model::{CollisionGeometry, KinematicsError, RobotModel};
@@ -190,6 +190,11 @@ pub struct RobotCollisionModel {
     max_overshoot_m: f64,
 }
 
+/// Slack added to bounding-sphere radii, metres: the farthest sphere touches its bound from
+/// inside, so after a transform rounding could put it a few ulps outside and a pruning test
+/// against the bound could wrongly skip it. The slack only makes pruning more conservative.
+const BOUND_SLACK_M: f64 = 1e-9;
+
 fn bounding_sphere(spheres: &[Sphere]) -> Option<Sphere> {
     if spheres.is_empty() {
         return None;
@@ -202,7 +207,7 @@ fn bounding_sphere(spheres: &[Sphere]) -> Option<Sphere> {
         .iter()
         .map(|s| (s.center - c).norm() + s.radius_m)
         .fold(0.0, f64::max);
-    Some(Sphere::new(c, r))
+    Some(Sphere::new(c, r + BOUND_SLACK_M))
 }
 
 impl RobotCollisionModel {
@@ -364,7 +369,8 @@ struct Object {
 #[derive(Debug, Clone, Copy)]
 struct WorldPart {
     object: usize,
-    world_to_part: Pose,
+    /// The world-to-part transform as a matrix (the hot path applies it to many points).
+    world_to_part: Affine,
     shape: Shape,
     aabb: Aabb,
 }
@@ -415,6 +421,44 @@ pub struct CollisionWorld {
     held: Option<Held>,
 }
 
+/// A rigid transform as a rotation matrix and a translation: applying it to a point costs 9
+/// multiplications and 9 additions, against about twice that for the unit quaternion of an
+/// [`Isometry3`]. Built once per link pose (or world part) and applied to many points.
+#[derive(Debug, Clone, Copy)]
+struct Affine {
+    r: Matrix3<f64>,
+    t: Vector3<f64>,
+}
+
+impl Affine {
+    #[inline]
+    fn from_pose(p: &Pose) -> Self {
+        Self {
+            r: p.rotation.to_rotation_matrix().into_inner(),
+            t: p.translation.vector,
+        }
+    }
+
+    #[inline]
+    fn apply(&self, x: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.r * x.coords + self.t)
+    }
+
+    #[inline]
+    fn sphere(&self, s: &Sphere) -> Sphere {
+        Sphere::new(self.apply(&s.center), s.radius_m)
+    }
+}
+
+/// Whether two spheres are closer than `margin_m` (signed surface distance below it), without
+/// a square root: `|ca − cb| − ra − rb < m` ⇔ `|ca − cb|² < (ra + rb + m)²` when
+/// `ra + rb + m > 0`, and never otherwise.
+#[inline]
+fn spheres_within(a: &Sphere, b: &Sphere, margin_m: f64) -> bool {
+    let reach = a.radius_m + b.radius_m + margin_m;
+    reach > 0.0 && (a.center - b.center).norm_squared() < reach * reach
+}
+
 /// Whether an AABB gap proves a pair cannot beat `best`: the gap bounds the distance from
 /// below only when it is positive (overlapping boxes say nothing about penetration depth).
 #[inline]
@@ -424,9 +468,7 @@ fn aabb_prunes(gap: f64, best: f64) -> bool {
 
 #[inline]
 fn aabb_gap(a: &Aabb, b: &Aabb) -> f64 {
-    let d = (a.min - b.max)
-        .sup(&(b.min - a.max))
-        .sup(&nalgebra::Vector3::zeros());
+    let d = (a.min - b.max).sup(&(b.min - a.max)).sup(&Vector3::zeros());
     d.norm()
 }
 
@@ -457,9 +499,9 @@ impl CollisionWorld {
         CollisionScratch {
             link_poses: vec![Isometry3::identity(); n],
             spheres: self.robot.spheres.clone(),
-            bounds: vec![Sphere::new(nalgebra::Point3::origin(), -1.0); n],
+            bounds: vec![Sphere::new(Point3::origin(), -1.0); n],
             held: Vec::new(),
-            held_bound: Sphere::new(nalgebra::Point3::origin(), -1.0),
+            held_bound: Sphere::new(Point3::origin(), -1.0),
         }
     }
 
@@ -568,7 +610,7 @@ impl CollisionWorld {
             .zip(&o.parts)
         {
             let world = pose * local;
-            p.world_to_part = world.inverse();
+            p.world_to_part = Affine::from_pose(&world.inverse());
             p.aabb = p.shape.aabb(&world);
         }
         Ok(())
@@ -707,7 +749,7 @@ impl CollisionWorld {
                 let world = o.pose * p;
                 self.parts.push(WorldPart {
                     object: i,
-                    world_to_part: world.inverse(),
+                    world_to_part: Affine::from_pose(&world.inverse()),
                     shape: *s,
                     aabb: s.aabb(&world),
                 });
@@ -715,34 +757,53 @@ impl CollisionWorld {
         }
     }
 
-    /// Computes link poses and world spheres for robot configuration `q` into `scratch`.
-    pub fn update(&self, q: &[f64], scratch: &mut CollisionScratch) -> Result<(), KinematicsError> {
+    /// Resizes `scratch` for this world if it was made for another robot model.
+    fn fit_scratch(&self, scratch: &mut CollisionScratch) {
         let r = &*self.robot;
         if scratch.link_poses.len() != r.model.links().len()
             || scratch.spheres.len() != r.spheres.len()
         {
             *scratch = self.scratch();
         }
-        r.model.link_poses_into(q, &mut scratch.link_poses)?;
-        for &l in &r.geom_links {
-            let pose = &scratch.link_poses[l];
-            let (a, b) = r.ranges[l];
-            for i in a..b {
-                scratch.spheres[i] = r.spheres[i].transformed(pose);
-            }
-            if let Some(bnd) = &r.bounds[l] {
-                scratch.bounds[l] = bnd.transformed(pose);
-            }
+    }
+
+    /// World spheres of link `l` from its pose in `scratch` (the link's bound included).
+    #[inline]
+    fn transform_link(&self, l: usize, scratch: &mut CollisionScratch) {
+        let r = &*self.robot;
+        let pose = Affine::from_pose(&scratch.link_poses[l]);
+        let (a, b) = r.ranges[l];
+        for (w, local) in scratch.spheres[a..b].iter_mut().zip(&r.spheres[a..b]) {
+            *w = pose.sphere(local);
         }
+        if let Some(bnd) = &r.bounds[l] {
+            scratch.bounds[l] = pose.sphere(bnd);
+        }
+    }
+
+    /// World spheres of the held object (if any) from the link poses in `scratch`.
+    fn transform_held(&self, scratch: &mut CollisionScratch) {
         scratch.held.clear();
         if let Some(h) = &self.held {
-            let pose = &scratch.link_poses[h.link];
+            let pose = Affine::from_pose(&scratch.link_poses[h.link]);
             // `extend` reuses the buffer's capacity after the first query.
             scratch
                 .held
-                .extend(h.spheres.iter().map(|s| s.transformed(pose)));
-            scratch.held_bound = h.bound.transformed(pose);
+                .extend(h.spheres.iter().map(|s| pose.sphere(s)));
+            scratch.held_bound = pose.sphere(&h.bound);
         }
+    }
+
+    /// Computes link poses and world spheres for robot configuration `q` into `scratch`.
+    pub fn update(&self, q: &[f64], scratch: &mut CollisionScratch) -> Result<(), KinematicsError> {
+        self.fit_scratch(scratch);
+        self.robot
+            .model
+            .link_poses_into(q, &mut scratch.link_poses)?;
+        for &l in &self.robot.geom_links {
+            self.transform_link(l, scratch);
+        }
+        self.transform_held(scratch);
         Ok(())
     }
 
@@ -757,15 +818,36 @@ impl CollisionWorld {
         Ok(self.first_collision(q, margin_m, scratch)?.is_some())
     }
 
-    /// The first colliding pair found for configuration `q`, if any.
+    /// The first colliding pair found for configuration `q`, if any: the same pair as
+    /// [`Self::update`] followed by [`Self::first_collision_updated`] returns.
+    ///
+    /// It computes every link pose, but world spheres only as far as it needs them: each
+    /// link's spheres just before that link is checked against the environment, the held
+    /// object's after all links are. So after a query that finds a collision,
+    /// [`CollisionScratch::robot_spheres`] and [`CollisionScratch::held_spheres`] may hold
+    /// stale entries; call [`Self::update`] to get all of them.
     pub fn first_collision(
         &self,
         q: &[f64],
         margin_m: f64,
         scratch: &mut CollisionScratch,
     ) -> Result<Option<(Body, Body)>, KinematicsError> {
-        self.update(q, scratch)?;
-        Ok(self.first_collision_updated(margin_m, scratch))
+        self.fit_scratch(scratch);
+        self.robot
+            .model
+            .link_poses_into(q, &mut scratch.link_poses)?;
+        let aabb_margin = margin_m.max(0.0);
+        for &l in &self.robot.geom_links {
+            self.transform_link(l, scratch);
+            if let Some(hit) = self.link_vs_environment(l, margin_m, aabb_margin, scratch) {
+                return Ok(Some(hit));
+            }
+        }
+        if let Some(hit) = self.self_collision(margin_m, scratch) {
+            return Ok(Some(hit));
+        }
+        self.transform_held(scratch);
+        Ok(self.held_collision(margin_m, aabb_margin, scratch))
     }
 
     /// [`Self::first_collision`] on the state already computed by [`Self::update`].
@@ -774,79 +856,67 @@ impl CollisionWorld {
         margin_m: f64,
         s: &CollisionScratch,
     ) -> Option<(Body, Body)> {
-        let r = &*self.robot;
         // Boxes overlapping by less than a penetration allowance may still hold pairs that
         // penetrate more (depth is not axis-aligned), so AABBs are never shrunk.
         let aabb_margin = margin_m.max(0.0);
-        // Robot links against the environment.
-        for &l in &r.geom_links {
-            let b = &s.bounds[l];
-            let bb = b.aabb();
-            let (lo, hi) = r.ranges[l];
-            for p in &self.parts {
-                if !bb.intersects(&p.aabb, aabb_margin) || self.link_allowed(p.object, l) {
-                    continue;
-                }
-                if p.shape.signed_distance(&(p.world_to_part * b.center)) - b.radius_m >= margin_m {
-                    continue;
-                }
-                for sp in &s.spheres[lo..hi] {
-                    if p.shape.signed_distance(&(p.world_to_part * sp.center)) - sp.radius_m
-                        < margin_m
-                    {
-                        return Some((Body::Link(l), Body::Object(ObjectId(p.object))));
-                    }
+        for &l in &self.robot.geom_links {
+            if let Some(hit) = self.link_vs_environment(l, margin_m, aabb_margin, s) {
+                return Some(hit);
+            }
+        }
+        self.self_collision(margin_m, s)
+            .or_else(|| self.held_collision(margin_m, aabb_margin, s))
+    }
+
+    /// Robot link `l` (its world spheres in `s`) against the environment.
+    #[inline]
+    fn link_vs_environment(
+        &self,
+        l: usize,
+        margin_m: f64,
+        aabb_margin: f64,
+        s: &CollisionScratch,
+    ) -> Option<(Body, Body)> {
+        let r = &*self.robot;
+        let b = &s.bounds[l];
+        let bb = b.aabb();
+        let (lo, hi) = r.ranges[l];
+        for p in &self.parts {
+            if !bb.intersects(&p.aabb, aabb_margin) || self.link_allowed(p.object, l) {
+                continue;
+            }
+            if p.shape.signed_distance(&p.world_to_part.apply(&b.center)) - b.radius_m >= margin_m {
+                continue;
+            }
+            for sp in &s.spheres[lo..hi] {
+                if p.shape.signed_distance(&p.world_to_part.apply(&sp.center)) - sp.radius_m
+                    < margin_m
+                {
+                    return Some((Body::Link(l), Body::Object(ObjectId(p.object))));
                 }
             }
         }
-        // Self-collision.
+        None
+    }
+
+    /// The checked self-collision pairs, each pruned by the link bounds, then each sphere of
+    /// the first link by the bound of the second.
+    fn self_collision(&self, margin_m: f64, s: &CollisionScratch) -> Option<(Body, Body)> {
+        let r = &*self.robot;
         for &(a, b) in &r.self_pairs {
-            if s.bounds[a].distance_to_sphere(&s.bounds[b]) >= margin_m {
+            let bound_b = &s.bounds[b];
+            if !spheres_within(&s.bounds[a], bound_b, margin_m) {
                 continue;
             }
             let (a0, a1) = r.ranges[a];
             let (b0, b1) = r.ranges[b];
             for sa in &s.spheres[a0..a1] {
+                if !spheres_within(sa, bound_b, margin_m) {
+                    continue;
+                }
                 for sb in &s.spheres[b0..b1] {
-                    if sa.distance_to_sphere(sb) < margin_m {
+                    if spheres_within(sa, sb, margin_m) {
                         return Some((Body::Link(a), Body::Link(b)));
-                    }
-                }
-            }
-        }
-        // The held object against the environment and the robot.
-        if let Some(h) = &self.held {
-            let hb = &s.held_bound;
-            let hbb = hb.aabb();
-            let held = Body::Held(ObjectId(h.object));
-            for p in &self.parts {
-                if !hbb.intersects(&p.aabb, aabb_margin)
-                    || p.shape.signed_distance(&(p.world_to_part * hb.center)) - hb.radius_m
-                        >= margin_m
-                {
-                    continue;
-                }
-                for sp in &s.held {
-                    if p.shape.signed_distance(&(p.world_to_part * sp.center)) - sp.radius_m
-                        < margin_m
-                    {
-                        return Some((held, Body::Object(ObjectId(p.object))));
-                    }
-                }
-            }
-            for &l in &r.geom_links {
-                if h.touch[l] || s.bounds[l].distance_to_sphere(hb) >= margin_m {
-                    continue;
-                }
-                let (lo, hi) = r.ranges[l];
-                for sl in &s.spheres[lo..hi] {
-                    if sl.distance_to_sphere(hb) >= margin_m {
-                        continue;
-                    }
-                    for sh in &s.held {
-                        if sl.distance_to_sphere(sh) < margin_m {
-                            return Some((Body::Link(l), held));
-                        }
                     }
                 }
             }
@@ -854,6 +924,51 @@ impl CollisionWorld {
         None
     }
 
+    /// The held object (its world spheres in `s`) against the environment and the robot.
+    fn held_collision(
+        &self,
+        margin_m: f64,
+        aabb_margin: f64,
+        s: &CollisionScratch,
+    ) -> Option<(Body, Body)> {
+        let r = &*self.robot;
+        let h = self.held.as_ref()?;
+        let hb = &s.held_bound;
+        let hbb = hb.aabb();
+        let held = Body::Held(ObjectId(h.object));
+        for p in &self.parts {
+            if !hbb.intersects(&p.aabb, aabb_margin)
+                || p.shape.signed_distance(&p.world_to_part.apply(&hb.center)) - hb.radius_m
+                    >= margin_m
+            {
+                continue;
+            }
+            for sp in &s.held {
+                if p.shape.signed_distance(&p.world_to_part.apply(&sp.center)) - sp.radius_m
+                    < margin_m
+                {
+                    return Some((held, Body::Object(ObjectId(p.object))));
+                }
+            }
+        }
+        for &l in &r.geom_links {
+            if h.touch[l] || !spheres_within(&s.bounds[l], hb, margin_m) {
+                continue;
+            }
+            let (lo, hi) = r.ranges[l];
+            for sl in &s.spheres[lo..hi] {
+                if !spheres_within(sl, hb, margin_m) {
+                    continue;
+                }
+                for sh in &s.held {
+                    if spheres_within(sl, sh, margin_m) {
+                        return Some((Body::Link(l), held));
+                    }
+                }
+            }
+        }
+        None
+    }
     #[inline]
     fn link_allowed(&self, object: usize, link: usize) -> bool {
         self.objects[object]
@@ -890,13 +1005,16 @@ impl CollisionWorld {
                 {
                     continue;
                 }
-                if p.shape.signed_distance(&(p.world_to_part * b.center)) - b.radius_m
+                if p.shape.signed_distance(&(p.world_to_part.apply(&b.center))) - b.radius_m
                     >= best.distance_m
                 {
                     continue;
                 }
                 for sp in &s.spheres[lo..hi] {
-                    let d = p.shape.signed_distance(&(p.world_to_part * sp.center)) - sp.radius_m;
+                    let d = p
+                        .shape
+                        .signed_distance(&(p.world_to_part.apply(&sp.center)))
+                        - sp.radius_m;
                     consider(
                         &mut best,
                         d,
@@ -929,13 +1047,18 @@ impl CollisionWorld {
             let held = Body::Held(ObjectId(h.object));
             for p in &self.parts {
                 if aabb_prunes(aabb_gap(&hbb, &p.aabb), best.distance_m)
-                    || p.shape.signed_distance(&(p.world_to_part * hb.center)) - hb.radius_m
+                    || p.shape
+                        .signed_distance(&(p.world_to_part.apply(&hb.center)))
+                        - hb.radius_m
                         >= best.distance_m
                 {
                     continue;
                 }
                 for sp in &s.held {
-                    let d = p.shape.signed_distance(&(p.world_to_part * sp.center)) - sp.radius_m;
+                    let d = p
+                        .shape
+                        .signed_distance(&(p.world_to_part.apply(&sp.center)))
+                        - sp.radius_m;
                     consider(&mut best, d, held, Body::Object(ObjectId(p.object)));
                 }
             }
