@@ -729,6 +729,8 @@ impl Episode {
             Source::Operator => out.push(Command::Release),
             Source::Policy => out.push(Command::StopPolicy),
         }
+        // The operator or policy is given back above; `finish` must not do it again.
+        self.state = State::Observing;
         if self.goal.mode == Mode::FullTeleop {
             if self.last_obs.as_ref().is_some_and(|o| o.goal_satisfied) {
                 self.finish(Outcome::Success, "goal satisfied".into(), out);
@@ -736,10 +738,8 @@ impl Episode {
                 let msg = "operator ended the task without reaching the goal".to_string();
                 self.finish(Outcome::HumanTimeout, msg, out);
             }
-            return;
         }
-        // Algorithm 1: break out of the plan, re-observe and replan.
-        self.state = State::Observing;
+        // Otherwise Algorithm 1 breaks out of the plan: re-observe (state is Observing), replan.
     }
 
     fn on_twist(&mut self, source: Source, twist: &Twist, out: &mut Vec<Command>) {

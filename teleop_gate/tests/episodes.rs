@@ -1,0 +1,587 @@
+//! Whole episodes of the gate against the in-memory doubles (no DDS): Algorithm 1 end to end.
+
+use teleop_gate::testing::{
+    human_action, joint_move, square_like_plan, EffectRegion, FakePlanner, FakeQueue, FakeRobot,
+    Harness, PlanResponse, RobotCall, ScriptedOperator,
+};
+use teleop_gate::{
+    Command, Controller, Episode, EpisodeConfig, EpisodeGoal, Event, Literal, Mode, Outcome, Phase,
+    Plan, SegmentKind, Source, Twist,
+};
+
+const JOINTS: usize = 7;
+const START_EE: [f64; 3] = [0.1, 0.0, 1.0];
+const PEG: [f64; 3] = [0.2, 0.1, 0.9];
+const POT: [f64; 3] = [0.0, -0.1, 1.0];
+const GRANT_DELAY_S: f64 = 0.5;
+
+fn attached() -> Literal {
+    Literal::new("Attached", &["nut", "peg"])
+}
+
+fn lid_on() -> Literal {
+    Literal::new("Attached", &["lid", "pot"])
+}
+
+fn config() -> EpisodeConfig {
+    EpisodeConfig {
+        human_timeout_s: 5.0,
+        policy_timeout_s: 5.0,
+        plan_timeout_s: 2.0,
+        ..EpisodeConfig::default()
+    }
+}
+
+fn harness(mode: Mode, responses: Vec<PlanResponse>, config: EpisodeConfig) -> Harness {
+    let goal = EpisodeGoal {
+        task: "square".into(),
+        mode,
+        time_limit_s: 60.0,
+    };
+    let episode = Episode::new(goal, config, 0.0).expect("valid goal");
+    let mut robot = FakeRobot::new(JOINTS, START_EE);
+    robot.regions.push(EffectRegion {
+        literal: attached(),
+        center_m: PEG,
+        radius_m: 0.01,
+    });
+    robot.goal = vec![attached()];
+    Harness::new(
+        episode,
+        robot,
+        FakePlanner::new(responses),
+        FakeQueue::new(GRANT_DELAY_S),
+    )
+}
+
+fn square(mode: Mode) -> Harness {
+    harness(
+        mode,
+        vec![PlanResponse::Plan(square_like_plan(JOINTS))],
+        config(),
+    )
+}
+
+fn operator(targets: Vec<[f64; 3]>) -> ScriptedOperator {
+    ScriptedOperator::new(targets, Source::Operator)
+}
+
+fn switches(h: &Harness) -> Vec<Controller> {
+    h.robot
+        .log
+        .iter()
+        .filter_map(|(_, c)| match c {
+            RobotCall::Switch(c) => Some(*c),
+            _ => None,
+        })
+        .collect()
+}
+
+fn phase_sequence(h: &Harness) -> Vec<Phase> {
+    let mut seq: Vec<Phase> = vec![Phase::Planning];
+    for (_, p) in &h.phases {
+        if seq.last() != Some(p) {
+            seq.push(*p);
+        }
+    }
+    seq
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+#[test]
+fn square_with_one_human_attach_succeeds() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    let s = &report.stats;
+    assert_eq!(
+        (s.tamp_segments, s.human_segments, s.policy_segments),
+        (1, 1, 0)
+    );
+    assert_eq!((s.handoffs, s.plans_requested), (1, 1));
+    assert!((s.waiting_time_s - GRANT_DELAY_S).abs() < 0.02, "{s:?}");
+    assert!(s.tamp_time_s > 1.0 && s.human_time_s > 0.3, "{s:?}");
+    assert_eq!(
+        phase_sequence(&h),
+        vec![
+            Phase::Planning,
+            Phase::Tamp,
+            Phase::WaitingForOperator,
+            Phase::Human,
+            // Algorithm 1 re-observes after the human action; the goal holds.
+            Phase::Planning,
+            Phase::Done
+        ]
+    );
+    assert_eq!(
+        switches(&h),
+        vec![Controller::JointPosition, Controller::Osc]
+    );
+    assert_eq!(h.queue.enqueues.len(), 1);
+    assert_eq!(h.queue.enqueues[0].1, "attach(nut, peg)");
+    assert_eq!(h.queue.releases.len(), 1);
+    assert!(!h.queue.granted);
+    // The planned motions ran: the arm is at the pre-attach pose and the gripper closed.
+    assert!(h.robot.joints_rad.iter().all(|q| (q + 0.2).abs() < 0.03));
+    assert!(h
+        .robot
+        .log
+        .iter()
+        .any(|(_, c)| *c == RobotCall::Gripper(1.0)));
+    // Segments: TAMP then HUMAN, both completed.
+    let seg: Vec<(bool, SegmentKind, bool)> = h
+        .segments
+        .iter()
+        .map(|c| match c {
+            Command::SegmentStart { kind, .. } => (true, *kind, true),
+            Command::SegmentEnd {
+                kind, completed, ..
+            } => (false, *kind, *completed),
+            other => panic!("not a segment command: {other:?}"),
+        })
+        .collect();
+    assert_eq!(
+        seg,
+        vec![
+            (true, SegmentKind::Tamp, true),
+            (false, SegmentKind::Tamp, true),
+            (true, SegmentKind::Human, true),
+            (false, SegmentKind::Human, true),
+        ]
+    );
+    // No operator twist reached the robot before the OSC switch.
+    let osc_at = h
+        .robot
+        .log
+        .iter()
+        .position(|(_, c)| *c == RobotCall::Switch(Controller::Osc))
+        .unwrap();
+    assert!(h.robot.log[..osc_at]
+        .iter()
+        .all(|(_, c)| !matches!(c, RobotCall::Twist(_))));
+}
+
+#[test]
+fn feedback_reports_phase_and_action() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    assert!(
+        h.run_until(30.0, &mut |t, r, p| op.input(t, r, p), &mut |h| h
+            .episode
+            .phase()
+            == Phase::Human)
+    );
+    let fb = h.episode.feedback();
+    assert_eq!(fb.phase, Phase::Human);
+    assert_eq!(fb.action.as_deref(), Some("attach(nut, peg)"));
+    assert_eq!(fb.segment_index, Some(1));
+    assert_eq!(fb.stats.tamp_segments, 1);
+    assert!(fb.elapsed_s > 1.0);
+}
+
+#[test]
+fn planner_failure_is_a_tamp_failure() {
+    let mut h = harness(
+        Mode::Human,
+        vec![PlanResponse::Fail("no skeleton found".into())],
+        config(),
+    );
+    let report = h.run(10.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::TampFailure);
+    assert!(report.message.contains("no skeleton found"));
+    assert_eq!(report.stats.human_segments, 0);
+    assert!(h.queue.enqueues.is_empty());
+}
+
+#[test]
+fn silent_planner_times_out_as_tamp_failure() {
+    let mut h = harness(Mode::Human, vec![PlanResponse::Silent], config());
+    let report = h.run(10.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::TampFailure);
+    assert!(report.message.contains("no plan within"));
+    assert!(
+        (report.duration_s - 2.0).abs() < 0.05,
+        "{}",
+        report.duration_s
+    );
+}
+
+#[test]
+fn untracked_trajectory_is_a_tamp_failure() {
+    let mut h = square(Mode::Human);
+    h.robot.frozen_joints = true;
+    let report = h.run(10.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::TampFailure);
+    assert!(report.message.contains("not reached"), "{}", report.message);
+}
+
+#[test]
+fn quiet_operator_halts_the_arm_and_the_segment_resumes() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    assert!(
+        h.run_until(30.0, &mut |t, r, p| op.input(t, r, p), &mut |h| h
+            .episode
+            .phase()
+            == Phase::Human)
+    );
+    let quiet_from = h.time_s + 0.2;
+    let quiet_to = quiet_from + 1.0;
+    op.quiet_s.push((quiet_from, quiet_to));
+    let mut input = |t, r: &FakeRobot, p| op.input(t, r, p);
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.time_s >= quiet_from + 0.5));
+    // Last operator input before the gap, and the first zero twist after it.
+    let twists = h.robot.twists();
+    let last_moving = twists
+        .iter()
+        .filter(|(t, tw)| *t < quiet_from && norm(tw.linear_m_per_s) > 0.0)
+        .map(|(t, _)| *t)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let halt = twists
+        .iter()
+        .find(|(t, tw)| *t > last_moving && *tw == Twist::ZERO)
+        .map(|(t, _)| *t)
+        .expect("a zero twist after input stopped");
+    assert!(
+        halt - last_moving <= 0.1 + h.dt_s + 1e-9,
+        "halted {:.3} s after the last input",
+        halt - last_moving
+    );
+    assert_eq!(h.robot.current_twist(), Twist::ZERO);
+    let parked = h.robot.ee_position_m;
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.time_s >= quiet_to - 0.05));
+    assert_eq!(
+        h.robot.ee_position_m, parked,
+        "arm stays halted while quiet"
+    );
+    assert_eq!(h.episode.phase(), Phase::Human, "segment still open");
+    let report = h.run(30.0, &mut input).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    assert_eq!(report.stats.stale_halts, 1);
+    assert_eq!(report.stats.human_segments, 1);
+}
+
+#[test]
+fn absent_operator_times_out_and_is_released() {
+    let mut h = square(Mode::Human);
+    let report = h.run(30.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::HumanTimeout);
+    assert_eq!(h.queue.releases.len(), 1);
+    assert!(!h.queue.granted);
+    assert_eq!(h.robot.current_twist(), Twist::ZERO);
+    assert!((report.stats.human_time_s - 5.0).abs() < 0.05);
+}
+
+#[test]
+fn cancel_mid_human_segment_stops_and_releases() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    let mut input = |t, r: &FakeRobot, p| op.input(t, r, p);
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.episode.phase() == Phase::Human));
+    assert!(h.run_until(30.0, &mut input, &mut |h| norm(
+        h.robot.current_twist().linear_m_per_s
+    ) > 0.0));
+    assert!(h.queue.granted);
+    let t = h.time_s;
+    h.feed(Event::Cancel { time_s: t });
+    let report = h.report.clone().expect("cancel ends the episode at once");
+    assert_eq!(report.outcome, Outcome::Cancelled);
+    assert_eq!(h.robot.current_twist(), Twist::ZERO, "robot stopped");
+    assert_eq!(h.queue.releases, vec![t], "operator released");
+    assert!(matches!(
+        h.segments.last(),
+        Some(Command::SegmentEnd {
+            kind: SegmentKind::Human,
+            completed: false,
+            ..
+        })
+    ));
+    // Later operator input goes nowhere.
+    let n = h.robot.log.len();
+    h.step(&mut input);
+    assert_eq!(h.robot.log.len(), n);
+}
+
+#[test]
+fn cancel_while_queued_leaves_the_queue() {
+    let mut h = square(Mode::Human);
+    assert!(
+        h.run_until(30.0, &mut |_, _, _| Vec::new(), &mut |h| h.episode.phase()
+            == Phase::WaitingForOperator)
+    );
+    let t = h.time_s;
+    h.feed(Event::Cancel { time_s: t });
+    assert_eq!(h.report.as_ref().unwrap().outcome, Outcome::Cancelled);
+    assert_eq!(h.queue.releases.len(), 1);
+}
+
+#[test]
+fn robot_that_goes_silent_is_lost_and_the_operator_released() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    let mut input = |t, r: &FakeRobot, p| op.input(t, r, p);
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.episode.phase() == Phase::Human));
+    h.robot.alive = false;
+    let died = h.time_s;
+    let report = h.run(30.0, &mut input).expect("ends");
+    assert_eq!(report.outcome, Outcome::RobotLost);
+    assert!(report.duration_s - died <= 1.0 + 2.0 * h.dt_s);
+    assert_eq!(h.queue.releases.len(), 1);
+}
+
+#[test]
+fn explicit_robot_lost_event_ends_the_episode() {
+    let mut h = square(Mode::Human);
+    assert!(
+        h.run_until(30.0, &mut |_, _, _| Vec::new(), &mut |h| h.episode.phase()
+            == Phase::Tamp)
+    );
+    let t = h.time_s;
+    h.feed(Event::RobotLost { time_s: t });
+    assert_eq!(h.report.as_ref().unwrap().outcome, Outcome::RobotLost);
+    assert!(
+        h.queue.releases.is_empty(),
+        "never queued, nothing to release"
+    );
+}
+
+#[test]
+fn full_teleop_runs_without_planning() {
+    let mut h = harness(Mode::FullTeleop, Vec::new(), config());
+    let mut op = operator(vec![PEG]);
+    let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    assert!(h.planner.requests.is_empty());
+    assert_eq!(report.stats.tamp_segments, 0);
+    assert_eq!(report.stats.human_segments, 1);
+    assert_eq!(h.queue.enqueues[0].1, "teleoperate(square)");
+    assert_eq!(switches(&h), vec![Controller::Osc]);
+}
+
+#[test]
+fn full_teleop_done_without_the_goal_is_a_human_failure() {
+    let mut h = harness(Mode::FullTeleop, Vec::new(), config());
+    let mut op = operator(vec![[0.1, 0.05, 1.0]]);
+    op.say_done = true;
+    let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::HumanTimeout);
+    assert!(report.message.contains("without reaching the goal"));
+    assert_eq!(h.queue.releases.len(), 1);
+}
+
+#[test]
+fn replans_after_the_human_segment() {
+    let q0 = vec![0.0; JOINTS];
+    let q1 = vec![0.2; JOINTS];
+    let plan1 = Plan {
+        actions: vec![
+            joint_move("move", &["q0", "q1"], &q0, &q1, 0.3, None),
+            human_action("attach", &["nut", "peg"], vec![attached()]),
+            // Never reached: Algorithm 1 breaks out of the plan after a human action.
+            joint_move("move", &["q1", "q0"], &q1, &q0, 0.3, None),
+        ],
+    };
+    let plan2 = Plan {
+        actions: vec![
+            joint_move("move", &["q1", "q0"], &q1, &q0, 0.3, None),
+            human_action("attach", &["lid", "pot"], vec![lid_on()]),
+        ],
+    };
+    let mut h = harness(
+        Mode::Human,
+        vec![PlanResponse::Plan(plan1), PlanResponse::Plan(plan2)],
+        config(),
+    );
+    h.robot.regions.push(EffectRegion {
+        literal: lid_on(),
+        center_m: POT,
+        radius_m: 0.01,
+    });
+    h.robot.goal = vec![attached(), lid_on()];
+    let mut op = operator(vec![PEG, POT]);
+    let report = h.run(60.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    assert_eq!(h.planner.requests.len(), 2);
+    assert!(!h.planner.requests[0].2.contains(&attached()));
+    assert!(
+        h.planner.requests[1].2.contains(&attached()),
+        "replanned from the observed state"
+    );
+    let s = &report.stats;
+    assert_eq!((s.tamp_segments, s.human_segments, s.handoffs), (2, 2, 2));
+    assert_eq!(h.queue.releases.len(), 2);
+    assert_eq!(
+        switches(&h),
+        vec![
+            Controller::JointPosition,
+            Controller::Osc,
+            Controller::JointPosition,
+            Controller::Osc
+        ]
+    );
+    assert_eq!(h.robot.joints_rad, q0, "second plan's move ran");
+}
+
+#[test]
+fn operator_segment_done_ends_the_segment_and_replans() {
+    // The effect never appears (no region), the operator says done; the gate replans, and the
+    // planner (out of scripted plans) fails: a TAMP failure, not a human one.
+    let mut h = square(Mode::Human);
+    h.robot.regions.clear();
+    let mut op = operator(vec![PEG]);
+    op.say_done = true;
+    let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::TampFailure);
+    assert_eq!(report.stats.human_segments, 1);
+    assert_eq!(h.planner.requests.len(), 2);
+    assert!(h.segments.iter().any(|c| matches!(
+        c,
+        Command::SegmentEnd {
+            kind: SegmentKind::Human,
+            completed: false,
+            ..
+        }
+    )));
+}
+
+#[test]
+fn nan_and_wrong_source_commands_are_dropped() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    let mut input = |t, r: &FakeRobot, p| op.input(t, r, p);
+    // During TAMP, operator input is not forwarded.
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.episode.phase() == Phase::Tamp));
+    let t = h.time_s;
+    let n = h.robot.twists().len();
+    h.feed(Event::Twist {
+        time_s: t,
+        source: Source::Operator,
+        twist: Twist::new([0.1, 0.0, 0.0], [0.0; 3]),
+    });
+    assert_eq!(h.robot.twists().len(), n);
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.episode.phase() == Phase::Human));
+    let n = h.robot.twists().len();
+    let grippers = |h: &Harness| {
+        h.robot
+            .log
+            .iter()
+            .filter(|(_, c)| matches!(c, RobotCall::Gripper(_)))
+            .count()
+    };
+    let g = grippers(&h);
+    let dropped = h.episode.feedback().stats.dropped_commands;
+    let t = h.time_s;
+    for twist in [
+        Twist::new([f64::NAN, 0.0, 0.0], [0.0; 3]),
+        Twist::new([0.0; 3], [0.0, 0.0, f64::INFINITY]),
+    ] {
+        h.feed(Event::Twist {
+            time_s: t,
+            source: Source::Operator,
+            twist,
+        });
+    }
+    h.feed(Event::Gripper {
+        time_s: t,
+        source: Source::Operator,
+        value: f64::NAN,
+    });
+    // The policy does not control the robot in HUMAN mode.
+    h.feed(Event::Twist {
+        time_s: t,
+        source: Source::Policy,
+        twist: Twist::new([0.1, 0.0, 0.0], [0.0; 3]),
+    });
+    assert_eq!(h.robot.twists().len(), n, "nothing forwarded");
+    assert_eq!(grippers(&h), g);
+    assert_eq!(h.episode.feedback().stats.dropped_commands, dropped + 4);
+    // A valid gripper command goes through, clamped.
+    h.feed(Event::Gripper {
+        time_s: t,
+        source: Source::Operator,
+        value: 2.0,
+    });
+    assert_eq!(h.robot.log.last().unwrap().1, RobotCall::Gripper(1.0));
+    let report = h.run(30.0, &mut input).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success);
+}
+
+#[test]
+fn workspace_box_and_speed_limits_hold() {
+    let mut h = square(Mode::Human);
+    let limits = EpisodeConfig::default().safety;
+    // The operator pushes hard, down through the table and out along +x.
+    let mut op = operator(vec![[0.9, 0.0, 0.4]]);
+    op.gain_per_s = 50.0;
+    let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
+    assert_eq!(report.outcome, Outcome::HumanTimeout);
+    let ee = h.robot.ee_position_m;
+    assert!(
+        (ee[2] - limits.workspace.min_m[2]).abs() < 1e-6,
+        "held at the floor: {ee:?}"
+    );
+    assert!(
+        (ee[0] - limits.workspace.max_m[0]).abs() < 1e-6,
+        "held at the x face: {ee:?}"
+    );
+    for (_, tw) in h.robot.twists() {
+        assert!(norm(tw.linear_m_per_s) <= limits.max_linear_speed_m_per_s + 1e-12);
+    }
+}
+
+#[test]
+fn policy_mode_uses_the_policy_not_the_queue() {
+    let mut h = square(Mode::Policy);
+    let mut policy = ScriptedOperator::new(vec![PEG], Source::Policy);
+    let mut human = operator(vec![[0.5, 0.5, 1.4]]);
+    let report = h
+        .run(30.0, &mut |t, r, p| {
+            let mut e = human.input(t, r, p);
+            e.extend(policy.input(t, r, p));
+            e
+        })
+        .expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    assert!(h.queue.enqueues.is_empty());
+    assert_eq!(h.policy.started, vec!["attach(nut, peg)".to_string()]);
+    assert_eq!(h.policy.stops, 1);
+    assert!(!h.policy.running);
+    assert_eq!(report.stats.policy_segments, 1);
+    assert_eq!(report.stats.human_segments, 0);
+    assert!(phase_sequence(&h).contains(&Phase::Policy));
+}
+
+#[test]
+fn idle_policy_is_a_policy_failure() {
+    let mut h = square(Mode::Policy);
+    let report = h.run(30.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::PolicyFailure);
+    assert_eq!(h.policy.stops, 1);
+}
+
+#[test]
+fn time_limit_ends_the_episode() {
+    let goal = EpisodeGoal {
+        task: "square".into(),
+        mode: Mode::Human,
+        time_limit_s: 1.5,
+    };
+    let mut h = square(Mode::Human);
+    h.episode = Episode::new(goal, config(), 0.0).unwrap();
+    let report = h.run(30.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::TimeLimit);
+    assert!((report.duration_s - 1.5).abs() < 0.02);
+}
+
+#[test]
+fn goal_already_satisfied_succeeds_without_planning() {
+    let mut h = square(Mode::Human);
+    h.robot.literals.push(attached());
+    let report = h.run(5.0, &mut |_, _, _| Vec::new()).expect("ends");
+    assert_eq!(report.outcome, Outcome::Success);
+    assert!(h.planner.requests.is_empty());
+}
