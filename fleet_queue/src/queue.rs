@@ -280,9 +280,13 @@ fn nearest_rank(sorted: &[f64], q: f64) -> f64 {
 pub struct Metrics {
     /// Time some robot held the operator since the queue started (s).
     pub operator_busy_s: f64,
-    /// Time no robot held the operator since the queue started (s).
+    /// Time no robot held the operator while the operator was present (s).
     pub operator_idle_s: f64,
-    /// `busy / (busy + idle)`; 0 before any time has passed.
+    /// Time no robot held the operator while the operator was away (s); see
+    /// [`FleetQueue::set_operator_present`].
+    pub operator_away_s: f64,
+    /// `busy / (busy + idle)`: the fraction of the operator's present time spent on robots; 0
+    /// before any time has passed.
     pub busy_fraction: f64,
     /// Releases with [`ReleaseOutcome::DemoCompleted`].
     pub demos_completed: u64,
@@ -332,6 +336,8 @@ pub struct FleetStatus {
     pub now_s: f64,
     /// The robot holding the operator, if any.
     pub active: Option<ActiveStatus>,
+    /// Whether the operator is present (takes new robots).
+    pub operator_present: bool,
     /// Waiting robots in service order.
     pub queue: Vec<QueueEntry>,
     /// Every robot the queue knows, sorted by name.
@@ -363,8 +369,10 @@ pub struct FleetQueue<P: QueuePolicy = FifoPolicy> {
     heartbeat_timeout_s: f64,
     last_s: f64,
     next_seq: u64,
+    operator_present: bool,
     busy_s: f64,
     idle_s: f64,
+    away_s: f64,
     demos_completed: u64,
     segments_completed: u64,
     segments_aborted: u64,
@@ -404,8 +412,10 @@ impl<P: QueuePolicy> FleetQueue<P> {
             heartbeat_timeout_s,
             last_s: start_s,
             next_seq: 0,
+            operator_present: true,
             busy_s: 0.0,
             idle_s: 0.0,
+            away_s: 0.0,
             demos_completed: 0,
             segments_completed: 0,
             segments_aborted: 0,
@@ -445,8 +455,10 @@ impl<P: QueuePolicy> FleetQueue<P> {
         let dt = now_s - self.last_s;
         if self.active.is_some() {
             self.busy_s += dt;
-        } else {
+        } else if self.operator_present {
             self.idle_s += dt;
+        } else {
+            self.away_s += dt;
         }
         self.last_s = now_s;
     }
@@ -546,6 +558,9 @@ impl<P: QueuePolicy> FleetQueue<P> {
     /// freed by a previous robot (for the hand-off latency).
     fn activate_next(&mut self, now_s: f64, freed_s: Option<f64>) -> Option<String> {
         debug_assert!(self.active.is_none());
+        if !self.operator_present {
+            return None;
+        }
         let entry = self.policy.pop_next(now_s)?;
         if let Some(freed_s) = freed_s {
             self.handoff.record(now_s - freed_s);
@@ -689,6 +704,29 @@ impl<P: QueuePolicy> FleetQueue<P> {
             .collect())
     }
 
+    /// The operator leaves (`false`: a break) or comes back (`true`). While away, a robot that
+    /// holds the operator keeps it until it is released (the segment is finished), but no waiting
+    /// robot gets the operator; on return the next waiting robot gets it at once, and is returned.
+    pub fn set_operator_present(
+        &mut self,
+        present: bool,
+        now_s: f64,
+    ) -> Result<Option<String>, QueueError> {
+        self.check_time(now_s)?;
+        self.advance_to(now_s);
+        self.operator_present = present;
+        if present && self.active.is_none() {
+            Ok(self.activate_next(now_s, None))
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// Whether the operator is present.
+    pub fn operator_present(&self) -> bool {
+        self.operator_present
+    }
+
     /// Where operator input goes: the active robot only, or nowhere.
     pub fn route(&self) -> Route {
         match &self.active {
@@ -723,6 +761,7 @@ impl<P: QueuePolicy> FleetQueue<P> {
         Metrics {
             operator_busy_s: self.busy_s,
             operator_idle_s: self.idle_s,
+            operator_away_s: self.away_s,
             busy_fraction: if total > 0.0 {
                 self.busy_s / total
             } else {
@@ -767,6 +806,7 @@ impl<P: QueuePolicy> FleetQueue<P> {
                 action: a.entry.action.clone(),
                 since_s: a.since_s,
             }),
+            operator_present: self.operator_present,
             queue,
             robots,
             metrics: self.metrics(),
@@ -1084,6 +1124,34 @@ mod tests {
         assert_eq!(s.recent_drops.len(), RECENT_DROPS_KEPT);
         assert_eq!(s.recent_drops[0].robot, "r04");
         assert_eq!(s.metrics.robots_dropped, (RECENT_DROPS_KEPT + 4) as u64);
+    }
+
+    #[test]
+    fn an_absent_operator_takes_no_new_robot() {
+        let mut q = queue();
+        q.enqueue("a", "insert", 0.0).unwrap();
+        q.enqueue("b", "insert", 0.0).unwrap();
+        assert_eq!(q.set_operator_present(false, 1.0).unwrap(), None);
+        assert!(!q.status().operator_present);
+        // The segment under way finishes; then nobody gets the operator.
+        let effect = q.release("a", ReleaseOutcome::DemoCompleted, 2.0).unwrap();
+        assert_eq!(effect, ReleaseEffect::Released { next: None });
+        assert_eq!(q.route(), Route::Nowhere);
+        assert_eq!(
+            q.enqueue("c", "insert", 3.0).unwrap(),
+            EnqueueOutcome::Queued { position: 1 }
+        );
+        assert_eq!(
+            q.set_operator_present(true, 5.0).unwrap().as_deref(),
+            Some("b")
+        );
+        assert_eq!(q.route(), Route::To("b".into()));
+        let m = q.metrics();
+        assert_eq!(
+            (m.operator_busy_s, m.operator_idle_s, m.operator_away_s),
+            (2.0, 0.0, 3.0)
+        );
+        assert_eq!(m.busy_fraction, 1.0);
     }
 
     /// A policy other than FIFO plugs in: last in, first out.
