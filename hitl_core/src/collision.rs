@@ -1031,6 +1031,9 @@ impl CollisionWorld {
             let (a0, a1) = r.ranges[a];
             let (b0, b1) = r.ranges[b];
             for sa in &s.spheres[a0..a1] {
+                if sa.distance_to_sphere(&s.bounds[b]) >= best.distance_m {
+                    continue;
+                }
                 for sb in &s.spheres[b0..b1] {
                     consider(
                         &mut best,
@@ -1068,6 +1071,9 @@ impl CollisionWorld {
                 }
                 let (lo, hi) = r.ranges[l];
                 for sl in &s.spheres[lo..hi] {
+                    if sl.distance_to_sphere(hb) >= best.distance_m {
+                        continue;
+                    }
                     for sh in &s.held {
                         consider(&mut best, sl.distance_to_sphere(sh), Body::Link(l), held);
                     }
