@@ -497,7 +497,7 @@ impl Episode {
                     );
                 }
             }
-            Event::Twist { source, twist, .. } => self.on_twist(source, &twist, &mut out),
+            Event::Twist { source, twist, .. } => self.on_twist(source, &twist, t, &mut out),
             Event::Gripper { source, value, .. } => match self.filter.filter_gripper(value) {
                 Ok(v) if self.controlled_by(source) => out.push(Command::SendGripper(v)),
                 _ => self.stats.dropped_commands += 1,
@@ -674,8 +674,11 @@ impl Episode {
 
     fn on_grant(&mut self, out: &mut Vec<Command>) {
         let State::WaitingForOperator { action, since_s } = &self.state else {
-            // A grant we did not ask for: give it straight back so the operator moves on.
-            out.push(Command::Release);
+            if !self.controlled_by(Source::Operator) {
+                // A grant we did not ask for: give it straight back so the operator moves on.
+                out.push(Command::Release);
+            }
+            // A repeated grant while in control changes nothing.
             return;
         };
         let action = action.clone();
@@ -736,14 +739,16 @@ impl Episode {
                 self.finish(Outcome::Success, "goal satisfied".into(), out);
             } else {
                 let msg = "operator ended the task without reaching the goal".to_string();
-                self.finish(Outcome::HumanTimeout, msg, out);
+                self.finish(Outcome::HumanFailure, msg, out);
             }
         }
         // Otherwise Algorithm 1 breaks out of the plan: re-observe (state is Observing), replan.
     }
 
-    fn on_twist(&mut self, source: Source, twist: &Twist, out: &mut Vec<Command>) {
-        if !self.controlled_by(source) {
+    /// Forwards a streamed twist received with event time `time_s`, after the safety filter.
+    /// A twist older than the staleness limit by the current clock (delivered late) is dropped.
+    fn on_twist(&mut self, source: Source, twist: &Twist, time_s: f64, out: &mut Vec<Command>) {
+        if !self.controlled_by(source) || self.now_s - time_s > self.config.safety.stale_after_s {
             self.stats.dropped_commands += 1;
             return;
         }
@@ -751,7 +756,7 @@ impl Episode {
             .last_obs
             .as_ref()
             .map_or([f64::NAN; 3], |o| o.ee_position_m);
-        match self.filter.filter_twist(twist, self.now_s, ee) {
+        match self.filter.filter_twist(twist, time_s, ee) {
             Ok(t) => out.push(Command::SendTwist(t)),
             Err(_) => self.stats.dropped_commands += 1,
         }

@@ -175,9 +175,10 @@ pub enum Outcome {
     /// The planner failed, timed out, gave an empty plan, or a planned motion was not tracked.
     /// Kept apart from human and policy failures, as the paper does.
     TampFailure,
-    /// The operator did not finish a human segment in time (or ended one without its effects in
-    /// FULL_TELEOP).
+    /// The operator did not finish a human segment in time.
     HumanTimeout,
+    /// The operator ended the task without reaching the goal (FULL_TELEOP).
+    HumanFailure,
     /// The policy did not finish a segment in time.
     PolicyFailure,
     /// The episode's time limit ran out.

@@ -368,7 +368,7 @@ fn full_teleop_done_without_the_goal_is_a_human_failure() {
     let mut op = operator(vec![[0.1, 0.05, 1.0]]);
     op.say_done = true;
     let report = h.run(30.0, &mut |t, r, p| op.input(t, r, p)).expect("ends");
-    assert_eq!(report.outcome, Outcome::HumanTimeout);
+    assert_eq!(report.outcome, Outcome::HumanFailure);
     assert!(report.message.contains("without reaching the goal"));
     assert_eq!(h.queue.releases.len(), 1);
 }
@@ -584,4 +584,62 @@ fn goal_already_satisfied_succeeds_without_planning() {
     let report = h.run(5.0, &mut |_, _, _| Vec::new()).expect("ends");
     assert_eq!(report.outcome, Outcome::Success);
     assert!(h.planner.requests.is_empty());
+}
+
+#[test]
+fn late_twists_are_dropped_and_repeated_grants_ignored() {
+    let mut h = square(Mode::Human);
+    let mut op = operator(vec![PEG]);
+    let mut input = |t, r: &FakeRobot, p| op.input(t, r, p);
+    assert!(h.run_until(30.0, &mut input, &mut |h| h.episode.phase() == Phase::Human));
+    let n = h.robot.twists().len();
+    let t = h.time_s;
+    // Stamped 0.2 s ago: stale on arrival.
+    h.feed(Event::Twist {
+        time_s: t - 0.2,
+        source: Source::Operator,
+        twist: Twist::new([0.1, 0.0, 0.0], [0.0; 3]),
+    });
+    assert_eq!(h.robot.twists().len(), n);
+    // Within the limit: forwarded.
+    h.feed(Event::Twist {
+        time_s: t - 0.05,
+        source: Source::Operator,
+        twist: Twist::new([0.1, 0.0, 0.0], [0.0; 3]),
+    });
+    assert_eq!(h.robot.twists().len(), n + 1);
+    // A repeated grant while in control changes nothing.
+    h.feed(Event::OperatorGranted { time_s: t });
+    assert!(h.queue.releases.is_empty());
+    assert_eq!(h.episode.phase(), Phase::Human);
+}
+
+#[test]
+fn unsolicited_grant_is_given_back() {
+    let mut h = square(Mode::Human);
+    assert!(
+        h.run_until(30.0, &mut |_, _, _| Vec::new(), &mut |h| h.episode.phase()
+            == Phase::Tamp)
+    );
+    let t = h.time_s;
+    h.feed(Event::OperatorGranted { time_s: t });
+    assert_eq!(h.queue.releases, vec![t]);
+    assert_eq!(h.episode.phase(), Phase::Tamp);
+}
+
+#[test]
+fn queue_rejection_while_waiting_is_a_queue_failure() {
+    let mut h = square(Mode::Human);
+    assert!(
+        h.run_until(30.0, &mut |_, _, _| Vec::new(), &mut |h| h.episode.phase()
+            == Phase::WaitingForOperator)
+    );
+    let t = h.time_s;
+    h.feed(Event::QueueRejected {
+        time_s: t,
+        reason: "robot unknown".into(),
+    });
+    let report = h.report.clone().unwrap();
+    assert_eq!(report.outcome, Outcome::QueueFailure);
+    assert!(report.message.contains("robot unknown"));
 }
