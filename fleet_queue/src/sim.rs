@@ -31,6 +31,14 @@ pub enum SimError {
         /// What is wrong.
         problem: String,
     },
+    /// The operator's shift was not `on_s > 0`, `off_s >= 0`, both finite.
+    #[error("shift of {on_s} s on, {off_s} s off is invalid")]
+    BadShift {
+        /// Working time given (s).
+        on_s: f64,
+        /// Resting time given (s).
+        off_s: f64,
+    },
     /// The fleet size was zero.
     #[error("the fleet needs at least one robot")]
     NoRobots,
@@ -182,6 +190,25 @@ pub struct SimConfig {
     pub horizon_s: f64,
     /// Seed of the generator.
     pub seed: u64,
+    /// Operator breaks: `None` for an operator who is always present.
+    pub shift: Option<Shift>,
+}
+
+/// An operator who works `on_s`, then rests `off_s`, repeatedly from time 0 (duty cycle
+/// `X = 100 · on / (on + off)`). A segment under way when a break starts is finished first.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shift {
+    /// Working time per cycle (s).
+    pub on_s: f64,
+    /// Resting time per cycle (s).
+    pub off_s: f64,
+}
+
+impl Shift {
+    /// The duty cycle in percent.
+    pub fn duty_percent(&self) -> f64 {
+        100.0 * self.on_s / (self.on_s + self.off_s)
+    }
 }
 
 impl SimConfig {
@@ -197,6 +224,7 @@ impl SimConfig {
             human_segments_per_demo: 1,
             horizon_s,
             seed: 0,
+            shift: None,
         }
     }
 
@@ -217,6 +245,15 @@ impl SimConfig {
         self.human_segment.validate("human_segment")?;
         self.handoff.validate("handoff")?;
         self.reset.validate("reset")?;
+        if let Some(shift) = self.shift {
+            let ok = shift.on_s.is_finite() && shift.off_s.is_finite() && shift.on_s > 0.0;
+            if !ok || shift.off_s < 0.0 {
+                return Err(SimError::BadShift {
+                    on_s: shift.on_s,
+                    off_s: shift.off_s,
+                });
+            }
+        }
         Ok(())
     }
 
@@ -231,13 +268,13 @@ impl SimConfig {
         self.tamp_segment.mean_s() + self.reset.mean_s() / f64::from(self.human_segments_per_demo)
     }
 
-    /// The paper's rule for these durations at a 100% duty cycle:
+    /// The paper's rule for these durations and the shift's duty cycle (100% without a shift):
     /// `R_H = 1 / mean_operator_s_per_segment`, `R_T = 1 / mean_robot_s_per_segment`.
     pub fn fleet_rule(&self) -> Result<FleetSize, SimError> {
         Ok(min_fleet_size(
             1.0 / self.mean_operator_s_per_segment(),
             1.0 / self.mean_robot_s_per_segment(),
-            100.0,
+            self.shift.map_or(100.0, |s| s.duty_percent()),
         )?)
     }
 }
@@ -249,8 +286,11 @@ pub struct SimResult {
     pub robots: u32,
     /// Simulated time (s).
     pub horizon_s: f64,
-    /// Operator busy fraction over the horizon (hand-off and human segments).
+    /// Operator busy fraction (hand-off and human segments) over the time the operator was
+    /// present (the whole horizon without a shift).
     pub busy_fraction: f64,
+    /// Time the operator was away on breaks and not finishing a segment (s).
+    pub operator_away_s: f64,
     /// Operator busy time (s).
     pub operator_busy_s: f64,
     /// Demos completed within the horizon.
@@ -271,6 +311,8 @@ pub struct SimResult {
 enum EventKind {
     TampDone,
     HumanDone,
+    OperatorAway,
+    OperatorBack,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -367,6 +409,21 @@ impl Sim<'_> {
                 }
                 self.schedule(now_s + robot_s, ev.robot, EventKind::TampDone);
             }
+            EventKind::OperatorAway => {
+                self.queue.set_operator_present(false, now_s)?;
+                if let Some(shift) = self.cfg.shift {
+                    self.schedule(now_s + shift.off_s, 0, EventKind::OperatorBack);
+                }
+            }
+            EventKind::OperatorBack => {
+                if let Some(next) = self.queue.set_operator_present(true, now_s)? {
+                    let next = self.index_of(&next);
+                    self.start_human(next, now_s);
+                }
+                if let Some(shift) = self.cfg.shift {
+                    self.schedule(now_s + shift.on_s, 0, EventKind::OperatorAway);
+                }
+            }
         }
         Ok(())
     }
@@ -391,6 +448,9 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimResult, SimError> {
         let d = cfg.tamp_segment.sample(&mut sim.rng);
         sim.schedule(d, robot, EventKind::TampDone);
     }
+    if let Some(shift) = cfg.shift.filter(|s| s.off_s > 0.0) {
+        sim.schedule(shift.on_s, 0, EventKind::OperatorAway);
+    }
     while let Some(ev) = sim.events.pop() {
         if ev.at_s > cfg.horizon_s {
             break;
@@ -403,6 +463,7 @@ pub fn simulate(cfg: &SimConfig) -> Result<SimResult, SimError> {
         robots: cfg.robots,
         horizon_s: cfg.horizon_s,
         busy_fraction: m.busy_fraction,
+        operator_away_s: m.operator_away_s,
         operator_busy_s: m.operator_busy_s,
         demos_completed: m.demos_completed,
         segments_completed: m.segments_completed,
@@ -561,6 +622,7 @@ mod tests {
             human_segments_per_demo: 2,
             horizon_s: 200_000.0,
             seed: 3,
+            shift: None,
         };
         let rule = base.fleet_rule().unwrap();
         // 1/R_T = 14 + 4/2 = 16, 1/R_H = 4: N ≥ 5.
@@ -579,6 +641,45 @@ mod tests {
         // Saturated throughput: one demo per 2 × 4 s of operator time = 7.5 demos/min.
         let top = results[7].demos_per_operator_min;
         assert!(close(top, 7.5, 0.2), "{top}");
+    }
+
+    #[test]
+    fn breaks_with_blocking_robots_need_the_full_rule() {
+        // T = 16, H = 4, the operator works 60 s and rests 60 s (X = 50). The paper's fluid
+        // argument gives N >= 1 + 4 · 0.5 = 3, but a waiting robot cannot produce another segment,
+        // so after a break the queue holds at most N items; the operator stays busy through its
+        // working time only with the no-break fleet N >= 1 + T/H = 5.
+        let base = SimConfig {
+            shift: Some(Shift {
+                on_s: 60.0,
+                off_s: 60.0,
+            }),
+            ..SimConfig::fixed(1, 16.0, 4.0, 120_000.0)
+        };
+        assert_eq!(base.fleet_rule().unwrap().robots, 3);
+        let results = sweep(&base, [3, 5]).unwrap();
+        let (three, five) = (results[0], results[1]);
+        assert!(three.busy_fraction < 0.9, "{}", three.busy_fraction);
+        assert!(five.busy_fraction > 0.99, "{}", five.busy_fraction);
+        // Away time is the breaks (60 s per 120 s) less the segments finished after a break
+        // began; never more than half the horizon.
+        assert!(five.operator_away_s <= 60_000.0 + 1e-6 && five.operator_away_s > 55_000.0);
+        // Throughput at N = 5: the operator is busy about half of the time, 4 s per demo.
+        assert!(
+            close(five.demos_per_operator_min, 0.5 * 15.0, 0.3),
+            "{}",
+            five.demos_per_operator_min
+        );
+        assert!(matches!(
+            simulate(&SimConfig {
+                shift: Some(Shift {
+                    on_s: 0.0,
+                    off_s: 1.0
+                }),
+                ..base
+            }),
+            Err(SimError::BadShift { .. })
+        ));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! Run `fleet_sim --help` for the options.
 
 use anyhow::{bail, Context, Result};
-use fleet_queue::sim::{sweep, DurationDist, SimConfig};
+use fleet_queue::sim::{sweep, DurationDist, Shift, SimConfig};
 
 const HELP: &str = "\
 fleet_sim: simulate one operator serving N robots through the FIFO fleet queue
@@ -19,6 +19,7 @@ Options (defaults in brackets):
   --cv C                 coefficient of variation for uniform/lognormal [0.3]
   --horizon-s S          simulated time per fleet size [36000]
   --seed N               generator seed [0]
+  --on-s S --off-s S     operator works S s then rests S s, repeatedly [always present]
   --max-robots N         largest fleet simulated [8]
   --help                 this text
 ";
@@ -35,6 +36,8 @@ struct Args {
     horizon_s: f64,
     seed: u64,
     max_robots: u32,
+    on_s: Option<f64>,
+    off_s: Option<f64>,
 }
 
 impl Default for Args {
@@ -50,6 +53,8 @@ impl Default for Args {
             horizon_s: 36_000.0,
             seed: 0,
             max_robots: 8,
+            on_s: None,
+            off_s: None,
         }
     }
 }
@@ -81,8 +86,13 @@ fn parse(argv: &[String]) -> Result<Option<Args>> {
             "--seed" => a.seed = value.parse().context("--seed")?,
             "--max-robots" => a.max_robots = value.parse().context("--max-robots")?,
             "--dist" => a.dist = value.clone(),
+            "--on-s" => a.on_s = Some(f()?),
+            "--off-s" => a.off_s = Some(f()?),
             other => bail!("unknown option `{other}` (see --help)"),
         }
+    }
+    if a.on_s.is_some() != a.off_s.is_some() {
+        bail!("--on-s and --off-s go together");
     }
     if a.max_robots == 0 {
         bail!("--max-robots must be at least 1");
@@ -118,6 +128,10 @@ fn config(a: &Args) -> Result<SimConfig> {
         human_segments_per_demo: a.segments_per_demo,
         horizon_s: a.horizon_s,
         seed: a.seed,
+        shift: a
+            .on_s
+            .zip(a.off_s)
+            .map(|(on_s, off_s)| Shift { on_s, off_s }),
     })
 }
 
@@ -139,9 +153,16 @@ fn main() -> Result<()> {
          {} per demo, {} durations (cv {}), {} s simulated, seed {}",
         args.segments_per_demo, args.dist, args.cv, args.horizon_s, args.seed
     );
+    let duty = cfg.shift.map_or(100.0, |s| s.duty_percent());
     println!(
-        "fleet rule N >= 1 + R_H/R_T = 1 + T/H = {:.2} -> {} robots",
-        rule.exact, rule.robots
+        "fleet rule N >= 1 + (R_H/R_T)(X/100) = 1 + (T/H)({duty:.0}/100) = {:.2} -> {} robots{}",
+        rule.exact,
+        rule.robots,
+        if cfg.shift.is_some() {
+            " (busy% is of the operator's working time)"
+        } else {
+            ""
+        }
     );
     println!(" N  busy%  fixed%  demos/op-min  demos/robot-h  wait_mean_s  wait_p99_s");
     let mut rows = Vec::new();
@@ -178,7 +199,7 @@ fn main() -> Result<()> {
     }
     println!(
         "{{\"tamp_s_per_segment\":{t},\"operator_s_per_segment\":{h},\"segments_per_demo\":{},\
-         \"dist\":\"{}\",\"cv\":{},\"horizon_s\":{},\"seed\":{},\"rule_exact\":{:.6},\
+         \"dist\":\"{}\",\"cv\":{},\"duty_percent\":{duty},\"horizon_s\":{},\"seed\":{},\"rule_exact\":{:.6},\
          \"rule_robots\":{},\"rows\":[{}]}}",
         args.segments_per_demo,
         args.dist,
@@ -217,6 +238,15 @@ mod tests {
         assert!(parse(&argv("--tamp-mean-s ten")).is_err());
         assert!(parse(&argv("--bogus 1")).is_err());
         assert!(parse(&argv("--max-robots 0")).is_err());
+        assert!(parse(&argv("--on-s 60")).is_err());
+        let a = parse(&argv("--on-s 60 --off-s 20")).unwrap().unwrap();
+        assert_eq!(
+            config(&a).unwrap().shift,
+            Some(Shift {
+                on_s: 60.0,
+                off_s: 20.0
+            })
+        );
         assert!(dist("gamma", 1.0, 0.3).is_err());
         // The uniform stand-in keeps the mean and the requested spread.
         let DurationDist::Uniform { min_s, max_s } = dist("uniform", 10.0, 0.1).unwrap() else {
