@@ -8,6 +8,35 @@
 //! - [`types`]: the plain value types (plans, actions, literals, twists, observations).
 //!
 //! The crate has no ROS or DDS dependency; the `teleop_gate` node converts messages at its edge.
+//!
+//! # Example
+//!
+//! A Square-like episode against the shipped doubles, with a scripted operator:
+//!
+//! ```
+//! use teleop_gate::testing::{
+//!     square_like_plan, EffectRegion, FakePlanner, FakeQueue, FakeRobot, Harness, PlanResponse,
+//!     ScriptedOperator,
+//! };
+//! use teleop_gate::{Episode, EpisodeConfig, EpisodeGoal, Literal, Mode, Outcome, Source};
+//!
+//! let goal = EpisodeGoal { task: "square".into(), mode: Mode::Human, time_limit_s: 60.0 };
+//! let episode = Episode::new(goal, EpisodeConfig::default(), 0.0).unwrap();
+//! let attached = Literal::new("Attached", &["nut", "peg"]);
+//! let mut robot = FakeRobot::new(7, [0.1, 0.0, 1.0]);
+//! robot.regions.push(EffectRegion {
+//!     literal: attached.clone(),
+//!     center_m: [0.2, 0.1, 0.9],
+//!     radius_m: 0.01,
+//! });
+//! robot.goal = vec![attached];
+//! let planner = FakePlanner::new(vec![PlanResponse::Plan(square_like_plan(7))]);
+//! let mut h = Harness::new(episode, robot, planner, FakeQueue::new(0.5));
+//! let mut operator = ScriptedOperator::new(vec![[0.2, 0.1, 0.9]], Source::Operator);
+//! let report = h.run(30.0, &mut |t, r, p| operator.input(t, r, p)).unwrap();
+//! assert_eq!(report.outcome, Outcome::Success);
+//! assert_eq!(report.stats.handoffs, 1);
+//! ```
 
 pub mod episode;
 pub mod safety;
