@@ -302,6 +302,8 @@ pub struct Feedback {
     pub segment_index: Option<u32>,
     /// Time since the start, s.
     pub elapsed_s: f64,
+    /// Time since the open segment started, s; `None` between segments.
+    pub segment_elapsed_s: Option<f64>,
     /// Counts and durations so far (closed segments only).
     pub stats: EpisodeStats,
 }
@@ -463,6 +465,7 @@ impl Episode {
             action,
             segment_index: self.next_segment.checked_sub(1),
             elapsed_s: self.now_s - self.start_s,
+            segment_elapsed_s: self.open_segment.as_ref().map(|g| self.now_s - g.since_s),
             stats: self.stats.clone(),
         }
     }

@@ -296,6 +296,45 @@ mod tests {
     }
 
     #[test]
+    fn random_twists_never_leave_the_box_or_exceed_the_speed() {
+        let f = filter();
+        let c = *f.config();
+        // Deterministic LCG: the same 10 000 cases every run.
+        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..10_000 {
+            let p: [f64; 3] = std::array::from_fn(|i| {
+                c.workspace.min_m[i] + next() * (c.workspace.max_m[i] - c.workspace.min_m[i])
+            });
+            let tw = Twist::new(
+                std::array::from_fn(|_| (next() - 0.5) * 10.0),
+                std::array::from_fn(|_| (next() - 0.5) * 10.0),
+            );
+            let out = f.limit(&tw, p);
+            let lin = out.linear_m_per_s.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let ang = out
+                .angular_rad_per_s
+                .iter()
+                .map(|v| v * v)
+                .sum::<f64>()
+                .sqrt();
+            assert!(lin <= c.max_linear_speed_m_per_s + 1e-12);
+            assert!(ang <= c.max_angular_speed_rad_per_s + 1e-12);
+            for (i, &pi) in p.iter().enumerate() {
+                let q = pi + out.linear_m_per_s[i] * c.workspace_lookahead_s;
+                assert!(q >= c.workspace.min_m[i] - 1e-12 && q <= c.workspace.max_m[i] + 1e-12);
+                // Never reverses a component, only shrinks it.
+                assert!(out.linear_m_per_s[i] * tw.linear_m_per_s[i] >= 0.0);
+            }
+        }
+    }
+
+    #[test]
     fn bad_configs_are_rejected() {
         let mut c = SafetyConfig {
             max_linear_speed_m_per_s: -1.0,

@@ -643,3 +643,26 @@ fn queue_rejection_while_waiting_is_a_queue_failure() {
     assert_eq!(report.outcome, Outcome::QueueFailure);
     assert!(report.message.contains("robot unknown"));
 }
+
+#[test]
+fn cancel_during_tamp_holds_the_measured_joints() {
+    let mut h = square(Mode::Human);
+    assert!(
+        h.run_until(30.0, &mut |_, _, _| Vec::new(), &mut |h| h.time_s > 0.3
+            && h.episode.phase() == Phase::Tamp)
+    );
+    let fb = h.episode.feedback();
+    assert_eq!(fb.action.as_deref(), Some("move(q0, q_grasp)"));
+    assert!(fb.segment_elapsed_s.is_some_and(|s| s > 0.2));
+    let measured = h.robot.joints_rad.clone();
+    let t = h.time_s;
+    h.feed(Event::Cancel { time_s: t });
+    assert_eq!(h.report.as_ref().unwrap().outcome, Outcome::Cancelled);
+    assert_eq!(
+        h.robot.log.last().unwrap().1,
+        RobotCall::Joints(measured.clone())
+    );
+    h.robot.step(0.5);
+    assert_eq!(h.robot.joints_rad, measured, "the arm stays where it was");
+    assert!(h.queue.releases.is_empty());
+}
