@@ -686,11 +686,12 @@ impl<P: QueuePolicy> FleetQueue<P> {
     }
 
     /// Drops every robot whose last event is more than the heartbeat timeout before `now_s`, in
-    /// name order. Returns the notices.
+    /// name order except that the active robot goes last, so the operator moves on only to a robot
+    /// that is still alive. Returns the notices.
     pub fn expire(&mut self, now_s: f64) -> Result<Vec<DropNotice>, QueueError> {
         self.check_time(now_s)?;
         self.advance_to(now_s);
-        let stale: Vec<String> = self
+        let mut stale: Vec<String> = self
             .robots
             .iter()
             .filter(|(_, r)| {
@@ -698,6 +699,8 @@ impl<P: QueuePolicy> FleetQueue<P> {
             })
             .map(|(name, _)| name.clone())
             .collect();
+        // Stable sort: name order kept, the active robot moved last.
+        stale.sort_by_key(|name| self.routes_to(name));
         Ok(stale
             .iter()
             .map(|robot| self.drop_known(robot, DropReason::HeartbeatTimeout, now_s))
@@ -1044,6 +1047,22 @@ mod tests {
     }
 
     #[test]
+    fn operator_skips_stale_waiting_robots_when_the_active_one_times_out() {
+        let mut q = FleetQueue::new(0.0, 1.0).unwrap();
+        q.enqueue("b_active", "insert", 0.0).unwrap();
+        q.enqueue("a_stale", "insert", 0.0).unwrap();
+        q.enqueue("c_alive", "insert", 0.0).unwrap();
+        q.heartbeat("c_alive", 1.5).unwrap();
+        let notices = q.expire(1.6).unwrap();
+        let dropped: Vec<&str> = notices.iter().map(|n| n.robot.as_str()).collect();
+        assert_eq!(dropped, ["a_stale", "b_active"]);
+        assert_eq!(notices[1].operator_moved_to.as_deref(), Some("c_alive"));
+        assert_eq!(q.route(), Route::To("c_alive".into()));
+        // Only the active robot's segment was cut short.
+        assert_eq!(q.metrics().segments_aborted, 1);
+    }
+
+    #[test]
     fn explicit_drop_of_waiting_and_active_robots() {
         let mut q = queue();
         q.enqueue("a", "insert", 0.0).unwrap();
@@ -1152,6 +1171,75 @@ mod tests {
             (2.0, 0.0, 3.0)
         );
         assert_eq!(m.busy_fraction, 1.0);
+    }
+
+    #[test]
+    fn random_event_sequences_keep_the_invariants() {
+        use crate::sim::SplitMix64;
+        let names = ["r0", "r1", "r2", "r3", "r4"];
+        for seed in 0..50 {
+            let mut rng = SplitMix64::new(seed);
+            let mut q = FleetQueue::new(0.0, 0.5).unwrap();
+            let mut now_s = 0.0;
+            let mut served = 0u64;
+            for _ in 0..400 {
+                now_s += 0.2 * rng.next_f64();
+                let robot = names[(rng.next_u64() % names.len() as u64) as usize];
+                let before_active = q.active_robot().map(str::to_owned);
+                let ok = match rng.next_u64() % 6 {
+                    0 => q.enqueue(robot, "insert", now_s).is_ok(),
+                    1 => q
+                        .release(robot, ReleaseOutcome::DemoCompleted, now_s)
+                        .is_ok(),
+                    2 => q.heartbeat(robot, now_s).is_ok(),
+                    3 => q.drop_robot(robot, "test", now_s).is_ok(),
+                    4 => q.expire(now_s).is_ok(),
+                    _ => q
+                        .set_operator_present(!rng.next_u64().is_multiple_of(4), now_s)
+                        .is_ok(),
+                };
+                // An active robot leaves only by its release or its drop, never to be re-activated in
+                // the same event; either ends one served segment.
+                if ok && before_active.is_some() && q.active_robot() != before_active.as_deref() {
+                    served += 1;
+                }
+                let s = q.status();
+                // At most one robot is active; it is the routed one and is not in the queue.
+                let active: Vec<&RobotStatus> = s
+                    .robots
+                    .iter()
+                    .filter(|r| r.phase == RobotPhase::Active)
+                    .collect();
+                assert!(active.len() <= 1);
+                assert_eq!(
+                    active.first().map(|r| r.robot.clone()),
+                    s.active.as_ref().map(|a| a.robot.clone())
+                );
+                match q.route() {
+                    Route::To(r) => assert_eq!(Some(r.as_str()), q.active_robot()),
+                    Route::Nowhere => assert!(q.active_robot().is_none()),
+                }
+                // The queue holds exactly the waiting robots, once each.
+                let mut queued: Vec<&str> = s.queue.iter().map(|e| e.robot.as_str()).collect();
+                queued.sort_unstable();
+                let waiting: Vec<&str> = s
+                    .robots
+                    .iter()
+                    .filter(|r| r.phase == RobotPhase::Waiting)
+                    .map(|r| r.robot.as_str())
+                    .collect();
+                assert_eq!(queued, waiting);
+                // A present operator never idles while robots wait.
+                if s.operator_present && s.active.is_none() {
+                    assert!(s.queue.is_empty());
+                }
+                // Time is fully accounted for.
+                let m = s.metrics;
+                let total = m.operator_busy_s + m.operator_idle_s + m.operator_away_s;
+                assert!((total - s.now_s).abs() < 1e-9);
+                assert_eq!(m.segments_completed + m.segments_aborted, served);
+            }
+        }
     }
 
     /// A policy other than FIFO plugs in: last in, first out.
