@@ -118,6 +118,25 @@ pub fn min_fleet_size_from_durations(
     min_fleet_size(1.0 / mean_human_s, 1.0 / mean_tamp_s, duty_percent)
 }
 
+/// The rule from what a run measured: `human_segments` completed in `operator_busy_s` of operator
+/// time (`R_H`), `tamp_segments` executed successfully in `robot_tamp_s` of robot time summed over
+/// the robots (`R_T`, per robot), and the operator's working time `t_on_s` and resting time
+/// `t_off_s` (`X`).
+pub fn min_fleet_size_from_counts(
+    human_segments: u64,
+    operator_busy_s: f64,
+    tamp_segments: u64,
+    robot_tamp_s: f64,
+    t_on_s: f64,
+    t_off_s: f64,
+) -> Result<FleetSize, FleetSizeError> {
+    min_fleet_size(
+        rate_per_s(human_segments, operator_busy_s)?,
+        rate_per_s(tamp_segments, robot_tamp_s)?,
+        duty_cycle_percent(t_on_s, t_off_s)?,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,6 +164,17 @@ mod tests {
         assert!(rate_per_s(0, 10.0).is_err());
         assert!(rate_per_s(3, 0.0).is_err());
         assert!(duty_cycle_percent(0.0, 5.0).is_err());
+    }
+
+    #[test]
+    fn rule_from_run_counts() {
+        // The paper's Square figure: 200 demos (one human segment each) in 13.5 operator-minutes;
+        // suppose 6 robots ran 200 TAMP segments in 6 × 13.5 min with 15 s each: 1/R_T = 15 s.
+        let n =
+            min_fleet_size_from_counts(200, 13.5 * 60.0, 200, 200.0 * 15.0, 3600.0, 0.0).unwrap();
+        assert!((n.exact - (1.0 + 15.0 / 4.05)).abs() < 1e-9, "{}", n.exact);
+        assert_eq!(n.robots, 5);
+        assert!(min_fleet_size_from_counts(0, 10.0, 1, 1.0, 1.0, 0.0).is_err());
     }
 
     #[test]

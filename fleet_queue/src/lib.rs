@@ -19,7 +19,10 @@ pub mod fleet_size;
 pub mod queue;
 pub mod sim;
 
-pub use fleet_size::{min_fleet_size, min_fleet_size_from_durations, FleetSize, FleetSizeError};
+pub use fleet_size::{
+    min_fleet_size, min_fleet_size_from_counts, min_fleet_size_from_durations, FleetSize,
+    FleetSizeError,
+};
 pub use queue::{
     DropNotice, DropReason, EnqueueOutcome, FifoPolicy, FleetQueue, FleetStatus, Metrics,
     QueueEntry, QueueError, QueuePolicy, ReleaseEffect, ReleaseOutcome, RobotPhase, Route,
