@@ -22,6 +22,29 @@ pub const HAND_LINK: &str = "panda_hand";
 pub const TCP_LINK: &str = "panda_hand_tcp";
 /// The fingers, which may touch a held object.
 pub const FINGER_LINKS: [&str; 2] = ["panda_leftfinger", "panda_rightfinger"];
+/// The 7 arm joints, base to flange (the `panda_arm` group's order).
+pub const ARM_JOINTS: [&str; 7] = [
+    "panda_joint1",
+    "panda_joint2",
+    "panda_joint3",
+    "panda_joint4",
+    "panda_joint5",
+    "panda_joint6",
+    "panda_joint7",
+];
+/// Every actuated joint as `joint_states` lists them: the 7 arm joints, then both fingers
+/// (`panda_finger_joint2` mimics `panda_finger_joint1`).
+pub const JOINTS: [&str; 9] = [
+    ARM_JOINTS[0],
+    ARM_JOINTS[1],
+    ARM_JOINTS[2],
+    ARM_JOINTS[3],
+    ARM_JOINTS[4],
+    ARM_JOINTS[5],
+    ARM_JOINTS[6],
+    "panda_finger_joint1",
+    "panda_finger_joint2",
+];
 /// The arm's planning group in the SRDF.
 pub const ARM_GROUP: &str = "panda_arm";
 /// The "ready" arm configuration `[0, −π/4, 0, −3π/4, 0, π/2, π/4]`.
@@ -101,5 +124,22 @@ impl Panda {
             .ok_or(KinematicsError::UnknownLink("panda_finger_joint1".into()))?;
         q[f] = finger_m;
         Ok(q)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joint_name_lists_match_the_urdf() {
+        let panda = Panda::load().unwrap();
+        let dofs: Vec<&str> = panda.model.dof_names().collect();
+        assert_eq!(&dofs[..7], &ARM_JOINTS[..], "arm joints in URDF order");
+        assert_eq!(dofs[7], JOINTS[7], "the driven finger joint");
+        assert!(
+            URDF.contains(&format!("<joint name=\"{}\"", JOINTS[8])),
+            "the mimic finger joint is in the URDF"
+        );
     }
 }

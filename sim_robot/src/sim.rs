@@ -25,17 +25,7 @@ use crate::world::{MotionOutcome, PhysicsParams, SimWorld};
 use crate::SimError;
 
 /// The joint names of `joint_states`, in order: the 7 arm joints, then both finger joints.
-pub const JOINT_NAMES: [&str; 9] = [
-    "panda_joint1",
-    "panda_joint2",
-    "panda_joint3",
-    "panda_joint4",
-    "panda_joint5",
-    "panda_joint6",
-    "panda_joint7",
-    "panda_finger_joint1",
-    "panda_finger_joint2",
-];
+pub const JOINT_NAMES: [&str; 9] = panda::JOINTS;
 
 /// Simulator configuration.
 #[derive(Debug, Clone, PartialEq)]

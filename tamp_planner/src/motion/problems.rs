@@ -32,15 +32,7 @@ use super::space::{ArmConfig, ARM_DOF};
 pub const FORMAT: &str = "mbm-panda-problems/v1";
 
 /// The Panda's arm joint names in chain order.
-pub const PANDA_JOINT_NAMES: [&str; ARM_DOF] = [
-    "panda_joint1",
-    "panda_joint2",
-    "panda_joint3",
-    "panda_joint4",
-    "panda_joint5",
-    "panda_joint6",
-    "panda_joint7",
-];
+pub const PANDA_JOINT_NAMES: [&str; ARM_DOF] = hitl_core::panda::ARM_JOINTS;
 
 /// An obstacle's shape.
 #[derive(Debug, Clone, Copy, PartialEq)]
