@@ -414,6 +414,53 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
         }
     }
 
+    /// A successful stream call on `inputs`: checks that it returned one value per declared
+    /// output, makes a real object of each value, and adds the stream's certified facts at
+    /// `complexity`. Returns the new objects in `:outputs` order.
+    fn bind_stream_outputs(
+        &mut self,
+        stream: &'a Stream,
+        inputs: &[usize],
+        values: Vec<V>,
+        complexity: u32,
+    ) -> Result<Vec<usize>, PlanError> {
+        if values.len() != stream.outputs.len() {
+            return Err(PlanError::Invalid(format!(
+                "stream '{}' returned {} value(s), it declares {} output(s)",
+                stream.name,
+                values.len(),
+                stream.outputs.len()
+            )));
+        }
+        let mut full: FxMap<&str, usize> = stream
+            .inputs
+            .iter()
+            .map(String::as_str)
+            .zip(inputs.iter().copied())
+            .collect();
+        let mut outs = Vec::with_capacity(values.len());
+        for (output, value) in stream.outputs.iter().zip(values) {
+            let var = output.trim_start_matches('?');
+            self.serial += 1;
+            let label = format!("#{var}{}", self.serial);
+            let r = self.new_obj(Obj::Real { label, value });
+            full.insert(output, r);
+            outs.push(r);
+        }
+        for a in &stream.certified {
+            let args = a
+                .args
+                .iter()
+                .map(|t| match t {
+                    Term::Var(v) => full[v.as_str()],
+                    Term::Const(c) => self.by_name[c],
+                })
+                .collect();
+            self.add_fact((self.pred_ids[&a.predicate], args), complexity);
+        }
+        Ok(outs)
+    }
+
     fn new_obj(&mut self, o: Obj<V>) -> usize {
         self.objs.push(o);
         self.obj_type.push(crate::pddl::OBJECT_TYPE.to_string());
@@ -601,40 +648,12 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
                 let st = self.instances.get_mut(&key).expect("inserted above");
                 match result {
                     StreamResult::Success(values) => {
-                        if values.len() != stream.outputs.len() {
-                            return Err(PlanError::Invalid(format!(
-                                "stream '{}' returned {} value(s), it declares {} output(s)",
-                                stream.name,
-                                values.len(),
-                                stream.outputs.len()
-                            )));
-                        }
                         if stream.is_test() {
                             st.test_passed = true;
                         }
-                        let mut full: FxMap<&str, usize> = FxMap::default();
-                        for (v, &o) in stream.inputs.iter().zip(&inputs) {
-                            full.insert(v, o);
-                        }
-                        for ((j, value), &out) in values.into_iter().enumerate().zip(&inst.outputs)
-                        {
-                            let var = stream.outputs[j].trim_start_matches('?');
-                            self.serial += 1;
-                            let label = format!("#{var}{}", self.serial);
-                            let r = self.new_obj(Obj::Real { label, value });
+                        let outs = self.bind_stream_outputs(stream, &inputs, values, complexity)?;
+                        for (&out, r) in inst.outputs.iter().zip(outs) {
                             bind.insert(out, r);
-                            full.insert(&stream.outputs[j], r);
-                        }
-                        for a in &stream.certified {
-                            let args = a
-                                .args
-                                .iter()
-                                .map(|t| match t {
-                                    Term::Var(v) => full[v.as_str()],
-                                    Term::Const(c) => self.by_name[c],
-                                })
-                                .collect();
-                            self.add_fact((self.pred_ids[&a.predicate], args), complexity);
                         }
                     }
                     StreamResult::Failure => {
@@ -829,38 +848,7 @@ impl<'a, V: Clone + fmt::Debug> Planner<'a, V> {
             self.instances.get_mut(&key).expect("listed").calls += 1;
             match result {
                 StreamResult::Success(values) => {
-                    if values.len() != stream.outputs.len() {
-                        return Err(PlanError::Invalid(format!(
-                            "stream '{}' returned {} value(s), it declares {} output(s)",
-                            stream.name,
-                            values.len(),
-                            stream.outputs.len()
-                        )));
-                    }
-                    let mut full: FxMap<&str, usize> = stream
-                        .inputs
-                        .iter()
-                        .map(String::as_str)
-                        .zip(key.1.iter().copied())
-                        .collect();
-                    for (j, value) in values.into_iter().enumerate() {
-                        let var = stream.outputs[j].trim_start_matches('?');
-                        self.serial += 1;
-                        let label = format!("#{var}{}", self.serial);
-                        let r = self.new_obj(Obj::Real { label, value });
-                        full.insert(&stream.outputs[j], r);
-                    }
-                    for a in &stream.certified {
-                        let args = a
-                            .args
-                            .iter()
-                            .map(|t| match t {
-                                Term::Var(v) => full[v.as_str()],
-                                Term::Const(c) => self.by_name[c],
-                            })
-                            .collect();
-                        self.add_fact((self.pred_ids[&a.predicate], args), complexity);
-                    }
+                    self.bind_stream_outputs(stream, &key.1, values, complexity)?;
                 }
                 StreamResult::Failure => self.stats.failed_calls += 1,
             }
