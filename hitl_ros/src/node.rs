@@ -280,6 +280,22 @@ impl RosNode {
         })
     }
 
+    /// The DDS topic for `name` (resolved and remapped) with its ROS name, for a publisher or a
+    /// subscription.
+    fn topic(
+        &self,
+        name: &str,
+        type_name: MessageTypeName,
+        qos: &QosProfile,
+    ) -> Result<(Name, ros2_client::dds::rustdds::Topic), NodeError> {
+        let ros_name = self.ros_name(name)?;
+        let topic = self
+            .node()
+            .create_topic(&ros_name, type_name, qos)
+            .map_err(dds(format!("topic {ros_name}")))?;
+        Ok((ros_name, topic))
+    }
+
     /// A publisher on topic `name` (resolved) of type `type_name`.
     pub fn create_publisher<M: Serialize>(
         &mut self,
@@ -287,11 +303,7 @@ impl RosNode {
         type_name: MessageTypeName,
         qos: &QosProfile,
     ) -> Result<Publisher<M>, NodeError> {
-        let ros_name = self.ros_name(name)?;
-        let topic = self
-            .node()
-            .create_topic(&ros_name, type_name, qos)
-            .map_err(dds(format!("topic {ros_name}")))?;
+        let (ros_name, topic) = self.topic(name, type_name, qos)?;
         self.node_mut()
             .create_publisher(&topic, Some(qos.clone()))
             .map_err(dds(format!("a publisher on {ros_name}")))
@@ -304,11 +316,7 @@ impl RosNode {
         type_name: MessageTypeName,
         qos: &QosProfile,
     ) -> Result<Subscription<M>, NodeError> {
-        let ros_name = self.ros_name(name)?;
-        let topic = self
-            .node()
-            .create_topic(&ros_name, type_name, qos)
-            .map_err(dds(format!("topic {ros_name}")))?;
+        let (ros_name, topic) = self.topic(name, type_name, qos)?;
         self.node_mut()
             .create_subscription(&topic, Some(qos.clone()))
             .map_err(dds(format!("a subscription to {ros_name}")))
