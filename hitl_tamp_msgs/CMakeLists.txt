@@ -14,6 +14,7 @@ find_package(std_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/EpisodeEvent.msg"
   "msg/FleetStatus.msg"
   "msg/Literal.msg"
   "msg/ObjectState.msg"
