@@ -14,10 +14,14 @@
 
 use crate::safety::{SafetyConfig, SafetyConfigError, SafetyFilter};
 use crate::types::{
-    Action, ActionBody, Controller, Literal, Mode, Observation, Outcome, Phase, Plan, SegmentKind,
-    Twist,
+    Action, ActionBody, ActionId, Controller, Literal, Mode, Observation, Outcome, Phase, Plan,
+    SegmentKind, Twist,
 };
 use thiserror::Error;
+
+/// Name of the single human action of a FULL_TELEOP episode (the fleet queue's
+/// `needed_action` for the conventional baseline; decision 0005). Its one argument is the task.
+pub const FULL_TELEOP_ACTION: &str = "full_teleop";
 
 /// What the client asked for (the `run_episode` goal, as plain values).
 #[derive(Debug, Clone, PartialEq)]
@@ -213,13 +217,20 @@ pub enum Command {
     Enqueue {
         /// Label of the action needing the operator.
         action: String,
+        /// Its name and arguments.
+        id: ActionId,
     },
     /// Give the operator back (or leave the queue).
-    Release,
+    Release {
+        /// Whether the human segment achieved its effects (a completed demonstration).
+        demo_completed: bool,
+    },
     /// Let the policy run the action.
     StartPolicy {
         /// Label of the action.
         action: String,
+        /// Its name and arguments.
+        id: ActionId,
     },
     /// Stop the policy.
     StopPolicy,
@@ -231,6 +242,8 @@ pub enum Command {
         kind: SegmentKind,
         /// Label of the (first) action of the segment.
         action: String,
+        /// Its name and arguments.
+        id: ActionId,
         /// Time, s.
         time_s: f64,
     },
@@ -242,10 +255,21 @@ pub enum Command {
         kind: SegmentKind,
         /// Label of the (first) action of the segment.
         action: String,
+        /// Its name and arguments.
+        id: ActionId,
         /// Time, s.
         time_s: f64,
         /// Whether it ended as intended (effects observed, trajectory done).
         completed: bool,
+    },
+    /// An action of the current plan is done: a planned motion reached (and its gripper step
+    /// run), or a human or policy action whose effects were observed. A node uses it to track
+    /// what the plan changed that the observation does not show (e.g. the object now held).
+    ActionCompleted {
+        /// Index of the action in the plan of the last [`Event::PlanResult`].
+        plan_index: usize,
+        /// Its name and arguments.
+        id: ActionId,
     },
     /// The episode is over; nothing more will be emitted.
     Finished(EpisodeReport),
@@ -298,6 +322,8 @@ pub struct Feedback {
     pub phase: Phase,
     /// Label of the current action, if any.
     pub action: Option<String>,
+    /// Name and arguments of the current action, if any.
+    pub action_id: Option<ActionId>,
     /// Index of the current (or last) segment; `None` before the first.
     pub segment_index: Option<u32>,
     /// Time since the start, s.
@@ -324,10 +350,12 @@ enum State {
     },
     WaitingForOperator {
         action: Action,
+        plan_index: Option<usize>,
         since_s: f64,
     },
     Controlling {
         action: Action,
+        plan_index: Option<usize>,
         by: Source,
         since_s: f64,
     },
@@ -338,7 +366,7 @@ enum State {
 struct OpenSegment {
     index: u32,
     kind: SegmentKind,
-    action: String,
+    id: ActionId,
     since_s: f64,
 }
 
@@ -453,16 +481,17 @@ impl Episode {
 
     /// Progress for the action's feedback.
     pub fn feedback(&self) -> Feedback {
-        let action = match &self.state {
-            State::RunningJoint { actions, index, .. } => actions.get(*index).map(Action::label),
+        let action_id = match &self.state {
+            State::RunningJoint { actions, index, .. } => actions.get(*index).map(Action::id),
             State::WaitingForOperator { action, .. } | State::Controlling { action, .. } => {
-                Some(action.label())
+                Some(action.id())
             }
             _ => None,
         };
         Feedback {
             phase: self.phase(),
-            action,
+            action: action_id.as_ref().map(ActionId::label),
+            action_id,
             segment_index: self.next_segment.checked_sub(1),
             elapsed_s: self.now_s - self.start_s,
             segment_elapsed_s: self.open_segment.as_ref().map(|g| self.now_s - g.since_s),
@@ -542,13 +571,13 @@ impl Episode {
                     self.finish(Outcome::Success, "goal satisfied".into(), out);
                 } else if self.goal.mode == Mode::FullTeleop {
                     let action = Action {
-                        name: "teleoperate".into(),
+                        name: FULL_TELEOP_ACTION.into(),
                         args: vec![self.goal.task.clone()],
                         body: ActionBody::Human {
                             effects: Vec::new(),
                         },
                     };
-                    self.begin_human(action, out);
+                    self.begin_human(action, None, out);
                 } else {
                     self.request_plan(out);
                 }
@@ -637,11 +666,11 @@ impl Episode {
         };
         if action.is_human() {
             self.close_segment(true, out);
-            self.begin_human(action, out);
+            self.begin_human(action, Some(index), out);
             return;
         }
         if self.open_segment.is_none() {
-            self.open(SegmentKind::Tamp, action.label(), out);
+            self.open(SegmentKind::Tamp, action.id(), out);
         }
         self.switch_to(Controller::JointPosition, out);
         self.state = State::RunningJoint {
@@ -653,22 +682,25 @@ impl Episode {
         self.on_tick(out);
     }
 
-    fn begin_human(&mut self, action: Action, out: &mut Vec<Command>) {
+    fn begin_human(&mut self, action: Action, plan_index: Option<usize>, out: &mut Vec<Command>) {
         match self.goal.mode {
             Mode::Human | Mode::FullTeleop => {
                 out.push(Command::Enqueue {
                     action: action.label(),
+                    id: action.id(),
                 });
                 self.state = State::WaitingForOperator {
                     action,
+                    plan_index,
                     since_s: self.now_s,
                 };
             }
             Mode::Policy => {
-                self.take_control(action, Source::Policy, out);
+                self.take_control(action, plan_index, Source::Policy, out);
                 if let State::Controlling { action, .. } = &self.state {
                     out.push(Command::StartPolicy {
                         action: action.label(),
+                        id: action.id(),
                     });
                 }
             }
@@ -676,21 +708,34 @@ impl Episode {
     }
 
     fn on_grant(&mut self, out: &mut Vec<Command>) {
-        let State::WaitingForOperator { action, since_s } = &self.state else {
+        let State::WaitingForOperator {
+            action,
+            plan_index,
+            since_s,
+        } = &self.state
+        else {
             if !self.controlled_by(Source::Operator) {
                 // A grant we did not ask for: give it straight back so the operator moves on.
-                out.push(Command::Release);
+                out.push(Command::Release {
+                    demo_completed: false,
+                });
             }
             // A repeated grant while in control changes nothing.
             return;
         };
-        let action = action.clone();
+        let (action, plan_index) = (action.clone(), *plan_index);
         self.stats.waiting_time_s += self.now_s - since_s;
         self.stats.handoffs += 1;
-        self.take_control(action, Source::Operator, out);
+        self.take_control(action, plan_index, Source::Operator, out);
     }
 
-    fn take_control(&mut self, action: Action, by: Source, out: &mut Vec<Command>) {
+    fn take_control(
+        &mut self,
+        action: Action,
+        plan_index: Option<usize>,
+        by: Source,
+        out: &mut Vec<Command>,
+    ) {
         let kind = match by {
             Source::Operator => SegmentKind::Human,
             Source::Policy => SegmentKind::Policy,
@@ -698,9 +743,10 @@ impl Episode {
         self.switch_to(Controller::Osc, out);
         out.push(Command::SendTwist(Twist::ZERO));
         self.filter.reset();
-        self.open(kind, action.label(), out);
+        self.open(kind, action.id(), out);
         self.state = State::Controlling {
             action,
+            plan_index,
             by,
             since_s: self.now_s,
         };
@@ -708,10 +754,16 @@ impl Episode {
 
     /// Ends a human or policy segment; `completed` when its effects were observed.
     fn end_control(&mut self, completed: bool, out: &mut Vec<Command>) {
-        let State::Controlling { by, .. } = &self.state else {
+        let State::Controlling {
+            by,
+            plan_index,
+            action,
+            ..
+        } = &self.state
+        else {
             return;
         };
-        let by = *by;
+        let (by, plan_index, id) = (*by, *plan_index, action.id());
         let effects_ok = completed || {
             // Explicit "segment done": record whether the effects hold anyway.
             match (&self.state, &self.last_obs) {
@@ -732,8 +784,13 @@ impl Episode {
         out.push(Command::SendTwist(Twist::ZERO));
         self.close_segment(effects_ok, out);
         match by {
-            Source::Operator => out.push(Command::Release),
+            Source::Operator => out.push(Command::Release {
+                demo_completed: effects_ok,
+            }),
             Source::Policy => out.push(Command::StopPolicy),
+        }
+        if let (true, Some(plan_index)) = (effects_ok, plan_index) {
+            out.push(Command::ActionCompleted { plan_index, id });
         }
         // The operator or policy is given back above; `finish` must not do it again.
         self.state = State::Observing;
@@ -824,6 +881,10 @@ impl Episode {
         if let Some(g0) = *gripper_since_s {
             if now - g0 >= self.config.gripper_duration_s {
                 let (actions, next) = (std::mem::take(actions), *index + 1);
+                out.push(Command::ActionCompleted {
+                    plan_index: next - 1,
+                    id: actions[next - 1].id(),
+                });
                 self.start_action(actions, next, out);
             }
             return;
@@ -862,6 +923,10 @@ impl Episode {
                 *gripper_since_s = Some(now);
             } else {
                 let (actions, next) = (std::mem::take(actions), *index + 1);
+                out.push(Command::ActionCompleted {
+                    plan_index: next - 1,
+                    id: actions[next - 1].id(),
+                });
                 self.start_action(actions, next, out);
             }
         } else if elapsed - end_s > self.config.settle_timeout_s {
@@ -880,19 +945,20 @@ impl Episode {
         }
     }
 
-    fn open(&mut self, kind: SegmentKind, action: String, out: &mut Vec<Command>) {
+    fn open(&mut self, kind: SegmentKind, id: ActionId, out: &mut Vec<Command>) {
         let index = self.next_segment;
         self.next_segment += 1;
         out.push(Command::SegmentStart {
             index,
             kind,
-            action: action.clone(),
+            action: id.label(),
+            id: id.clone(),
             time_s: self.now_s,
         });
         self.open_segment = Some(OpenSegment {
             index,
             kind,
-            action,
+            id,
             since_s: self.now_s,
         });
     }
@@ -919,7 +985,8 @@ impl Episode {
         out.push(Command::SegmentEnd {
             index: seg.index,
             kind: seg.kind,
-            action: seg.action,
+            action: seg.id.label(),
+            id: seg.id,
             time_s: self.now_s,
             completed,
         });
@@ -944,12 +1011,16 @@ impl Episode {
         match state {
             State::WaitingForOperator { since_s, .. } => {
                 self.stats.waiting_time_s += self.now_s - since_s;
-                out.push(Command::Release);
+                out.push(Command::Release {
+                    demo_completed: false,
+                });
             }
             State::Controlling {
                 by: Source::Operator,
                 ..
-            } => out.push(Command::Release),
+            } => out.push(Command::Release {
+                demo_completed: false,
+            }),
             State::Controlling {
                 by: Source::Policy, ..
             } => out.push(Command::StopPolicy),

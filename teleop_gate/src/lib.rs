@@ -50,6 +50,6 @@ pub use episode::{
 };
 pub use safety::{Rejection, SafetyConfig, SafetyConfigError, SafetyFilter, WorkspaceBox};
 pub use types::{
-    Action, ActionBody, Controller, Literal, Mode, Observation, Outcome, Phase, Plan, SegmentKind,
-    TrajectoryPoint, Twist,
+    Action, ActionBody, ActionId, Controller, Literal, Mode, Observation, Outcome, Phase, Plan,
+    SegmentKind, TrajectoryPoint, Twist,
 };

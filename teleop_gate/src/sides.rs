@@ -6,7 +6,7 @@
 //! as [`crate::Event`]s, so no side blocks the state machine.
 
 use crate::episode::{Command, EpisodeReport};
-use crate::types::{Controller, Literal, Twist};
+use crate::types::{ActionId, Controller, Literal, Twist};
 
 /// The robot: controller switching and command topics.
 pub trait Robot {
@@ -31,15 +31,16 @@ pub trait Planner {
 pub trait OperatorQueue {
     /// Queues this robot for `action`; the grant comes back as
     /// [`crate::Event::OperatorGranted`].
-    fn enqueue(&mut self, action: &str);
-    /// Releases the operator, or leaves the queue if not yet granted.
-    fn release(&mut self);
+    fn enqueue(&mut self, action: &ActionId);
+    /// Releases the operator, or leaves the queue if not yet granted; `demo_completed` when the
+    /// human segment achieved its effects.
+    fn release(&mut self, demo_completed: bool);
 }
 
 /// The policy runner that replaces the human in POLICY mode.
 pub trait PolicyRunner {
     /// Starts running the policy for `action`.
-    fn start(&mut self, action: &str);
+    fn start(&mut self, action: &ActionId);
     /// Stops the policy.
     fn stop(&mut self);
 }
@@ -49,6 +50,8 @@ pub trait PolicyRunner {
 pub struct Unrouted {
     /// Segment start and end commands, in order, for the recorder.
     pub segments: Vec<Command>,
+    /// Plan actions completed (`Command::ActionCompleted`), in order: plan index and action.
+    pub completed: Vec<(usize, ActionId)>,
     /// The report, if the episode finished.
     pub report: Option<EpisodeReport>,
 }
@@ -73,9 +76,12 @@ pub fn dispatch(
                 task,
                 literals,
             } => planner.request_plan(request_id, &task, &literals),
-            Command::Enqueue { action } => queue.enqueue(&action),
-            Command::Release => queue.release(),
-            Command::StartPolicy { action } => policy.start(&action),
+            Command::Enqueue { id, .. } => queue.enqueue(&id),
+            Command::Release { demo_completed } => queue.release(demo_completed),
+            Command::StartPolicy { id, .. } => policy.start(&id),
+            Command::ActionCompleted { plan_index, id } => {
+                unrouted.completed.push((plan_index, id))
+            }
             Command::StopPolicy => policy.stop(),
             c @ (Command::SegmentStart { .. } | Command::SegmentEnd { .. }) => {
                 unrouted.segments.push(c)

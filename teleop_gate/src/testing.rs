@@ -9,7 +9,8 @@
 use crate::episode::{Command, Episode, EpisodeReport, Event, Source};
 use crate::sides::{dispatch, OperatorQueue, Planner, PolicyRunner, Robot};
 use crate::types::{
-    Action, ActionBody, Controller, Literal, Observation, Phase, Plan, TrajectoryPoint, Twist,
+    Action, ActionBody, ActionId, Controller, Literal, Observation, Phase, Plan, TrajectoryPoint,
+    Twist,
 };
 use std::collections::VecDeque;
 
@@ -265,6 +266,8 @@ pub struct FakeQueue {
     pub enqueues: Vec<(f64, String)>,
     /// Release times.
     pub releases: Vec<f64>,
+    /// `demo_completed` of each release, in order.
+    pub release_demos: Vec<bool>,
     /// True while this robot holds the operator.
     pub granted: bool,
     /// Harness time, s.
@@ -294,13 +297,14 @@ impl FakeQueue {
 }
 
 impl OperatorQueue for FakeQueue {
-    fn enqueue(&mut self, action: &str) {
-        self.enqueues.push((self.now_s, action.to_owned()));
+    fn enqueue(&mut self, action: &ActionId) {
+        self.enqueues.push((self.now_s, action.label()));
         self.waiting_since_s = Some(self.now_s);
     }
 
-    fn release(&mut self) {
+    fn release(&mut self, demo_completed: bool) {
         self.releases.push(self.now_s);
+        self.release_demos.push(demo_completed);
         self.waiting_since_s = None;
         self.granted = false;
     }
@@ -318,8 +322,8 @@ pub struct FakePolicy {
 }
 
 impl PolicyRunner for FakePolicy {
-    fn start(&mut self, action: &str) {
-        self.started.push(action.to_owned());
+    fn start(&mut self, action: &ActionId) {
+        self.started.push(action.label());
         self.running = true;
     }
 
@@ -418,6 +422,8 @@ pub struct Harness {
     pub dt_s: f64,
     /// Segment commands seen, in order.
     pub segments: Vec<Command>,
+    /// Plan actions completed, in order: plan index and action.
+    pub completed: Vec<(usize, ActionId)>,
     /// The report, once finished.
     pub report: Option<EpisodeReport>,
     /// Phase after each step, with time (for assertions on phase sequences).
@@ -435,6 +441,7 @@ impl Harness {
             policy: FakePolicy::default(),
             time_s: 0.0,
             dt_s: 0.01,
+            completed: Vec::new(),
             segments: Vec::new(),
             report: None,
             phases: Vec::new(),
@@ -455,6 +462,7 @@ impl Harness {
             &mut self.policy,
         );
         self.segments.extend(unrouted.segments);
+        self.completed.extend(unrouted.completed);
         if unrouted.report.is_some() {
             self.report = unrouted.report;
         }

@@ -54,6 +54,23 @@ pub enum ActionBody {
     },
 }
 
+/// An action's name and ground arguments: what the fleet queue, the recorder and the action's
+/// feedback are told about it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Default)]
+pub struct ActionId {
+    /// Action name, e.g. `attach`.
+    pub name: String,
+    /// Ground arguments of the action, in order.
+    pub args: Vec<String>,
+}
+
+impl ActionId {
+    /// A readable label such as `attach(nut, peg)`.
+    pub fn label(&self) -> String {
+        format!("{}({})", self.name, self.args.join(", "))
+    }
+}
+
 /// One action of a plan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Action {
@@ -73,7 +90,15 @@ impl Action {
 
     /// A readable label such as `attach(nut, peg)`.
     pub fn label(&self) -> String {
-        format!("{}({})", self.name, self.args.join(", "))
+        self.id().label()
+    }
+
+    /// The action's name and arguments.
+    pub fn id(&self) -> ActionId {
+        ActionId {
+            name: self.name.clone(),
+            args: self.args.clone(),
+        }
     }
 }
 

@@ -124,7 +124,23 @@ fn square_with_one_human_attach_succeeds() {
     assert_eq!(h.queue.enqueues.len(), 1);
     assert_eq!(h.queue.enqueues[0].1, "attach(nut, peg)");
     assert_eq!(h.queue.releases.len(), 1);
+    assert_eq!(h.queue.release_demos, vec![true], "the attach is a demo");
     assert!(!h.queue.granted);
+    // Every action of the plan is reported done, in order, the human attach last.
+    let done: Vec<(usize, String)> = h
+        .completed
+        .iter()
+        .map(|(i, id)| (*i, id.name.clone()))
+        .collect();
+    assert_eq!(
+        done,
+        vec![
+            (0, "move".to_string()),
+            (1, "pick".to_string()),
+            (2, "move".to_string()),
+            (3, "attach".to_string())
+        ]
+    );
     // The planned motions ran: the arm is at the pre-attach pose and the gripper closed.
     assert!(h.robot.joints_rad.iter().all(|q| (q + 0.2).abs() < 0.03));
     assert!(h
@@ -292,6 +308,15 @@ fn cancel_mid_human_segment_stops_and_releases() {
     assert_eq!(report.outcome, Outcome::Cancelled);
     assert_eq!(h.robot.current_twist(), Twist::ZERO, "robot stopped");
     assert_eq!(h.queue.releases, vec![t], "operator released");
+    assert_eq!(
+        h.queue.release_demos,
+        vec![false],
+        "a cancelled segment is no demo"
+    );
+    assert!(
+        h.completed.iter().all(|(_, id)| id.name != "attach"),
+        "the cancelled attach is not reported done"
+    );
     assert!(matches!(
         h.segments.last(),
         Some(Command::SegmentEnd {
@@ -358,7 +383,7 @@ fn full_teleop_runs_without_planning() {
     assert!(h.planner.requests.is_empty());
     assert_eq!(report.stats.tamp_segments, 0);
     assert_eq!(report.stats.human_segments, 1);
-    assert_eq!(h.queue.enqueues[0].1, "teleoperate(square)");
+    assert_eq!(h.queue.enqueues[0].1, "full_teleop(square)");
     assert_eq!(switches(&h), vec![Controller::Osc]);
 }
 
