@@ -24,6 +24,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Segment.msg"
   "msg/TaskState.msg"
   "srv/EnqueueRobot.srv"
+  "srv/EstimateObjects.srv"
   "srv/PlanTamp.srv"
   "srv/ReleaseRobot.srv"
   "srv/ResetScene.srv"
