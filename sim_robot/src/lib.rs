@@ -9,11 +9,14 @@
 //! - [`render`]: ray-cast point clouds and RGB images;
 //! - [`noise`]: the paper's pose-noise levels and seeded Gaussian samples;
 //! - [`convert`]: nalgebra ↔ rapier (glam) conversions;
+//! - [`operator`]: the scripted operator, a synthetic human (sans I/O; the `scripted_operator`
+//!   node puts ROS around it);
 //! - `ros` (feature `node`): conversions to and from the node's ROS messages.
 
 pub mod controllers;
 pub mod convert;
 pub mod noise;
+pub mod operator;
 pub mod render;
 #[cfg(feature = "node")]
 pub mod ros;

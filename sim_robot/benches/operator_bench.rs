@@ -1,0 +1,204 @@
+//! The scripted operator's figures (issue 3, "What must show"): per task, N seeded trials of
+//! conventional teleoperation (`full_teleop` from a reset) with the success rate and the mean
+//! episode length, and N seeded human `attach` steps from a constructed pre-contact pose with
+//! the human segment lengths (to compare with TASKS.md's 19.8 steps for Square).
+//!
+//! `cargo bench -p sim_robot --no-default-features --bench operator_bench -- [--trials N]
+//! [--seed S] [--task NAME]...` — the last line printed is one JSON object.
+
+use std::time::Instant;
+
+use sim_robot::operator::trial::{pre_contact, run_trial, TrialResult};
+use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator, SUPPORTED_TASKS};
+use sim_robot::sim::load_task;
+use sim_robot::{NoiseLevel, SimConfig, Simulator};
+
+/// Step limit of a conventional episode (60 s at 20 Hz).
+const FULL_TELEOP_MAX_STEPS: u64 = 1200;
+/// Step limit of one human step (20 s).
+const ATTACH_MAX_STEPS: u64 = 400;
+/// Pre-contact pose error (TAMP's approach is not exact): up to 5 mm and 0.1 rad.
+const PRE_CONTACT_OFFSET_M: f64 = 0.005;
+const PRE_CONTACT_YAW_RAD: f64 = 0.1;
+
+struct Summary {
+    trials: usize,
+    successes: usize,
+    mean_steps: f64,
+    median_steps: f64,
+    mean_attempts: f64,
+    fumbles: u32,
+    blocked: u32,
+    missed: u32,
+}
+
+fn summarise(results: &[TrialResult], steps: impl Fn(&TrialResult) -> Option<u64>) -> Summary {
+    let ok: Vec<u64> = results
+        .iter()
+        .filter(|r| r.success)
+        .filter_map(&steps)
+        .collect();
+    let mut sorted = ok.clone();
+    sorted.sort_unstable();
+    let n = results.len().max(1) as f64;
+    Summary {
+        trials: results.len(),
+        successes: results.iter().filter(|r| r.success).count(),
+        mean_steps: if ok.is_empty() {
+            f64::NAN
+        } else {
+            ok.iter().sum::<u64>() as f64 / ok.len() as f64
+        },
+        median_steps: sorted.get(sorted.len() / 2).map_or(f64::NAN, |&v| v as f64),
+        mean_attempts: results
+            .iter()
+            .map(|r| f64::from(r.stats.attempts))
+            .sum::<f64>()
+            / n,
+        fumbles: results.iter().map(|r| r.stats.fumbles).sum(),
+        blocked: results.iter().map(|r| r.stats.blocked).sum(),
+        missed: results.iter().map(|r| r.stats.missed_grasps).sum(),
+    }
+}
+
+fn json_num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.2}")
+    } else {
+        "null".into()
+    }
+}
+
+fn summary_json(s: &Summary) -> String {
+    format!(
+        "{{\"trials\": {}, \"successes\": {}, \"success_rate\": {}, \"mean_steps\": {}, \"median_steps\": {}, \"mean_attempts\": {}, \"fumbles\": {}, \"blocked\": {}, \"missed_grasps\": {}}}",
+        s.trials,
+        s.successes,
+        json_num(s.successes as f64 / s.trials.max(1) as f64),
+        json_num(s.mean_steps),
+        json_num(s.median_steps),
+        json_num(s.mean_attempts),
+        s.fumbles,
+        s.blocked,
+        s.missed
+    )
+}
+
+fn print_line(label: &str, s: &Summary) {
+    println!(
+        "  {label:<34} {:>3}/{:<3} ok  mean {:>6.1} steps  median {:>5.0}  attempts {:.2}  fumbles {}  blocked {}  missed grasps {}",
+        s.successes, s.trials, s.mean_steps, s.median_steps, s.mean_attempts, s.fumbles, s.blocked, s.missed
+    );
+}
+
+fn main() {
+    let mut trials = 20usize;
+    let mut seed0 = 0u64;
+    let mut tasks: Vec<String> = Vec::new();
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--trials" => trials = args.next().and_then(|v| v.parse().ok()).unwrap_or(trials),
+            "--seed" => seed0 = args.next().and_then(|v| v.parse().ok()).unwrap_or(seed0),
+            "--task" => tasks.extend(args.next()),
+            // cargo bench passes --bench.
+            _ => {}
+        }
+    }
+    if tasks.is_empty() {
+        tasks = ["square", "stack_three"].map(String::from).to_vec();
+    }
+    let model = HumanModel::default();
+    println!("scripted operator, default human model: {model:?}");
+    println!("supported tasks: {}", SUPPORTED_TASKS.join(", "));
+    let started = Instant::now();
+    let mut json_tasks = Vec::new();
+    for task in &tasks {
+        println!("{task}:");
+        let def = match load_task(task) {
+            Ok(d) => d,
+            Err(e) => {
+                println!("  skipped: {e}");
+                continue;
+            }
+        };
+        let new_human = |seed: u64| ScriptedOperator::new(def.clone(), model, seed);
+        if let Err(e) = new_human(0) {
+            println!("  skipped: {e}");
+            json_tasks.push(format!("\"{task}\": {{\"supported\": false}}"));
+            continue;
+        }
+        // Conventional teleoperation from a reset.
+        let mut full = Vec::new();
+        for k in 0..trials as u64 {
+            let seed = seed0 + k;
+            let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, NoiseLevel::None)
+                .expect("the task loads");
+            let mut human = new_human(seed).expect("supported");
+            match run_trial(
+                &mut sim,
+                &mut human,
+                NeededAction::FullTeleop,
+                None,
+                FULL_TELEOP_MAX_STEPS,
+            ) {
+                Ok(r) => full.push(r),
+                Err(e) => println!("  full_teleop seed {seed}: error {e}"),
+            }
+        }
+        let full_s = summarise(&full, |r| r.effect_steps);
+        print_line("full_teleop (steps to success)", &full_s);
+        // Human attach steps from a pre-contact pose.
+        let mut attach_json = Vec::new();
+        for (o, t) in def.attachments() {
+            let mut res = Vec::new();
+            for k in 0..trials as u64 {
+                let seed = seed0 + k;
+                let mut sim =
+                    Simulator::new(SimConfig::default(), def.clone(), seed, NoiseLevel::None)
+                        .expect("the task loads");
+                if let Err(e) = pre_contact(
+                    &mut sim,
+                    &o,
+                    &t,
+                    PRE_CONTACT_OFFSET_M,
+                    PRE_CONTACT_YAW_RAD,
+                    seed,
+                ) {
+                    println!("  attach {o} on {t} seed {seed}: {e}");
+                    continue;
+                }
+                let mut human = new_human(seed).expect("supported");
+                match run_trial(
+                    &mut sim,
+                    &mut human,
+                    NeededAction::Attach,
+                    Some((&o, &t)),
+                    ATTACH_MAX_STEPS,
+                ) {
+                    Ok(r) => res.push(r),
+                    Err(e) => println!("  attach seed {seed}: error {e}"),
+                }
+            }
+            let effect = summarise(&res, |r| r.effect_steps);
+            let done = summarise(&res, |r| r.done_steps);
+            print_line(&format!("attach {o}->{t} (to effect)"), &effect);
+            print_line(&format!("attach {o}->{t} (to done)"), &done);
+            attach_json.push(format!(
+                "{{\"object\": \"{o}\", \"target\": \"{t}\", \"to_effect\": {}, \"to_done_mean_steps\": {}}}",
+                summary_json(&effect),
+                json_num(done.mean_steps)
+            ));
+        }
+        json_tasks.push(format!(
+            "\"{task}\": {{\"supported\": true, \"full_teleop\": {}, \"attach\": [{}]}}",
+            summary_json(&full_s),
+            attach_json.join(", ")
+        ));
+    }
+    println!("wall time {:.1} s", started.elapsed().as_secs_f64());
+    println!(
+        "{{\"bench\": \"operator_bench\", \"trials_per_task\": {trials}, \"seed\": {seed0}, \"control_rate_hz\": 20, \"tasks\": {{{}}}}}",
+        json_tasks.join(", ")
+    );
+}

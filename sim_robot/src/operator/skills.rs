@@ -1,0 +1,309 @@
+//! What the scripted human knows about each task: where to grasp each movable object, and how
+//! each `Attached(object, target)` goal is reached (the object's pose over and on its target).
+//!
+//! Everything is in the robot base frame, with z up (the base is level in every task). The
+//! geometry comes from hitl_core's task files (TASKS.md's numbers); the per-task constants
+//! below say where on those shapes a person would hold and put things.
+
+use std::collections::BTreeMap;
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use hitl_core::se3::Pose;
+use hitl_core::task::TaskDef;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+use super::OperatorError;
+
+/// Hand yaws beyond this (from the hand's yaw at the ready pose) are avoided: the last joint
+/// has about ±2.1 rad of travel left around it.
+const MAX_HAND_YAW_RAD: f64 = 2.2;
+
+/// Where to grasp an object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GraspSpec {
+    /// The grasp point in the object frame.
+    pub point_in_object: Vector3<f64>,
+    /// The hand's x axis lies along the object's x axis, modulo this angle (π for a handle, π/2
+    /// for a cube).
+    pub yaw_symmetry_rad: f64,
+    /// The TCP this far above the grasp point, m.
+    pub tcp_above_m: f64,
+    /// A fumbled grasp is off along this direction of the object frame (where it misses).
+    pub fumble_direction_in_object: Vector3<f64>,
+    /// Finger position (each finger) when closed on the object, m.
+    pub finger_m: f64,
+}
+
+/// How an object goes onto its target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PlaceSpec {
+    /// The object's yaw matches the target's modulo this angle.
+    pub yaw_symmetry_rad: f64,
+    /// Object frame height above the target frame when placed, m.
+    pub final_dz_m: f64,
+    /// Above this height (object over target frame) the object clears the target, m.
+    pub clear_dz_m: f64,
+    /// Comfortable carrying height over the target, m.
+    pub hover_dz_m: f64,
+    /// Below this height the object may be let go, m.
+    pub release_dz_m: f64,
+}
+
+/// The skills of one task.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct TaskSkills {
+    grasps: BTreeMap<String, GraspSpec>,
+    places: BTreeMap<(String, String), PlaceSpec>,
+}
+
+/// The task families the scripted human can do.
+pub const SUPPORTED_TASKS: [&str; 3] = ["square", "square_broad", "stack_three"];
+
+/// A cube, grasped across two faces at its centre (TCP 5 mm above it).
+fn cube(half_m: f64) -> GraspSpec {
+    GraspSpec {
+        finger_m: half_m,
+        point_in_object: Vector3::zeros(),
+        yaw_symmetry_rad: FRAC_PI_2,
+        tcp_above_m: 0.005,
+        fumble_direction_in_object: Vector3::x(),
+    }
+}
+
+impl TaskSkills {
+    /// The skills for `task`, or why there are none.
+    pub fn for_task(task: &TaskDef) -> Result<Self, OperatorError> {
+        let mut grasps = BTreeMap::new();
+        let mut places = BTreeMap::new();
+        let s = |a: &str| a.to_string();
+        match task.name.as_str() {
+            "square" | "square_broad" => {
+                // The handle near its end (7 cm from the hole centre; the wrist would meet the
+                // peg top nearer the hole), fingers closing across it.
+                grasps.insert(
+                    s("square_nut"),
+                    GraspSpec {
+                        point_in_object: Vector3::new(0.068, 0.0, 0.0),
+                        yaw_symmetry_rad: PI,
+                        tcp_above_m: 0.004,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.01,
+                    },
+                );
+                // Peg frame at its centre (0.1 below its top); the nut (0.02 thick, frame at the
+                // hole centre) rests on the table 0.02 below the peg centre and clears the peg
+                // top with its centre 0.11 above the peg centre.
+                places.insert(
+                    (s("square_nut"), s("square_peg")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: -0.02,
+                        clear_dz_m: 0.115,
+                        hover_dz_m: 0.13,
+                        release_dz_m: 0.0,
+                    },
+                );
+            }
+            "stack_three" => {
+                grasps.insert(s("cube_a"), cube(0.02));
+                grasps.insert(s("cube_c"), cube(0.02));
+                grasps.insert(s("cube_b"), cube(0.025));
+                // Cube frames at their centres: A (0.02) on B (0.025) 0.045 above; C on A 0.04.
+                places.insert(
+                    (s("cube_a"), s("cube_b")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: 0.045,
+                        clear_dz_m: 0.055,
+                        hover_dz_m: 0.075,
+                        release_dz_m: 0.051,
+                    },
+                );
+                places.insert(
+                    (s("cube_c"), s("cube_a")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: 0.04,
+                        clear_dz_m: 0.05,
+                        hover_dz_m: 0.07,
+                        release_dz_m: 0.046,
+                    },
+                );
+            }
+            other => {
+                return Err(OperatorError::UnsupportedTask {
+                    task: other.to_string(),
+                    supported: SUPPORTED_TASKS.join(", "),
+                })
+            }
+        }
+        for (o, t) in task.attachments() {
+            if !places.contains_key(&(o.clone(), t.clone())) || !grasps.contains_key(&o) {
+                return Err(OperatorError::UnsupportedTask {
+                    task: format!("{} (goal Attached({o}, {t}))", task.name),
+                    supported: SUPPORTED_TASKS.join(", "),
+                });
+            }
+        }
+        Ok(Self { grasps, places })
+    }
+
+    /// The grasp of `object`.
+    pub fn grasp(&self, object: &str) -> Option<&GraspSpec> {
+        self.grasps.get(object)
+    }
+
+    /// How `object` goes onto `target`.
+    pub fn place(&self, object: &str, target: &str) -> Option<&PlaceSpec> {
+        self.places.get(&(object.to_string(), target.to_string()))
+    }
+}
+
+/// `a` wrapped into (−π, π].
+pub(crate) fn wrap(a: f64) -> f64 {
+    let r = a.rem_euclid(TAU);
+    if r > PI {
+        r - TAU
+    } else {
+        r
+    }
+}
+
+/// Yaw of a frame's x axis about base z.
+pub(crate) fn yaw_of(pose: &Pose) -> f64 {
+    let x = pose.rotation * Vector3::x();
+    x.y.atan2(x.x)
+}
+
+/// A TCP pose pointing straight down at `p` with the hand's x axis at `yaw`.
+pub(crate) fn top_down(p: Vector3<f64>, yaw: f64) -> Pose {
+    Pose::from_parts(
+        Translation3::from(p),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
+    )
+}
+
+/// The candidates `base + k · symmetry` (k = 0 … 2π / symmetry − 1), wrapped.
+fn candidates(base: f64, symmetry: f64) -> impl Iterator<Item = f64> {
+    let n = (TAU / symmetry).round().max(1.0) as usize;
+    (0..n).map(move |k| wrap(base + k as f64 * symmetry))
+}
+
+impl GraspSpec {
+    /// The TCP pose grasping an object at `object` (base frame), with the hand's yaw the
+    /// symmetric choice nearest `hand_yaw_now`, offset by `aim` (base frame) and `aim_yaw`.
+    pub fn tcp(&self, object: &Pose, hand_yaw_now: f64, aim: Vector3<f64>, aim_yaw: f64) -> Pose {
+        let p = object * nalgebra::Point3::from(self.point_in_object);
+        let yaw = candidates(yaw_of(object), self.yaw_symmetry_rad)
+            .min_by(|a, b| {
+                let ca = wrap(a - hand_yaw_now).abs()
+                    + if a.abs() > MAX_HAND_YAW_RAD {
+                        10.0
+                    } else {
+                        0.0
+                    };
+                let cb = wrap(b - hand_yaw_now).abs()
+                    + if b.abs() > MAX_HAND_YAW_RAD {
+                        10.0
+                    } else {
+                        0.0
+                    };
+                ca.total_cmp(&cb)
+            })
+            .unwrap_or(hand_yaw_now);
+        top_down(
+            p.coords + Vector3::new(0.0, 0.0, self.tcp_above_m) + aim,
+            yaw + aim_yaw,
+        )
+    }
+}
+
+impl PlaceSpec {
+    /// The object's goal pose over `target` at height `dz_m`, for an object now at `object`
+    /// held at `object_to_tcp` (`object⁻¹ · tcp`): the yaw is the symmetric choice that keeps
+    /// the hand short of the target (nearer the robot), within the wrist's travel, turning the
+    /// least; `aim` (base frame) and `aim_yaw` are the human's aim errors.
+    pub fn object_goal(
+        &self,
+        object: &Pose,
+        object_to_tcp: &Pose,
+        target: &Pose,
+        dz_m: f64,
+        aim: Vector3<f64>,
+        aim_yaw: f64,
+    ) -> Pose {
+        let yaw_now = yaw_of(object);
+        let p = target.translation.vector + Vector3::new(0.0, 0.0, dz_m) + aim;
+        let at = |yaw: f64| {
+            let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), wrap(yaw - yaw_now))
+                * object.rotation;
+            Pose::from_parts(Translation3::from(p), rot)
+        };
+        let cost = |yaw: f64| {
+            let goal = at(yaw);
+            let tcp = goal * object_to_tcp;
+            let turn = wrap(yaw - yaw_now).abs();
+            let beyond = tcp.translation.x - goal.translation.x > 0.03;
+            let hand_yaw = yaw_of(&tcp);
+            turn + if beyond { 3.0 } else { 0.0 }
+                + if hand_yaw.abs() > MAX_HAND_YAW_RAD {
+                    10.0
+                } else {
+                    0.0
+                }
+        };
+        let yaw = candidates(yaw_of(target), self.yaw_symmetry_rad)
+            .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+            .unwrap_or(yaw_now);
+        at(yaw + aim_yaw)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaw_helpers_agree() {
+        for yaw in [-3.0, -1.0, 0.0, 0.5, 2.9] {
+            let p = top_down(Vector3::new(0.1, 0.2, 0.3), yaw);
+            assert!((yaw_of(&p) - yaw).abs() < 1e-12);
+            // Pointing down.
+            assert!((p.rotation * Vector3::z() + Vector3::z()).norm() < 1e-12);
+        }
+        assert!((wrap(3.0 * PI) - PI).abs() < 1e-12);
+        assert!((wrap(-0.5) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_nut_goes_on_with_the_handle_towards_the_robot() {
+        let task = hitl_core::task::builtin("square").unwrap().unwrap();
+        let skills = TaskSkills::for_task(&task).unwrap();
+        let place = skills.place("square_nut", "square_peg").unwrap();
+        let grasp = skills.grasp("square_nut").unwrap();
+        let peg = Pose::translation(0.79, 0.1, 0.03);
+        for nut_yaw in [0.0, 1.0, 2.5, -2.0] {
+            let nut = Pose::from_parts(
+                Translation3::new(0.5, 0.2, 0.01),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), nut_yaw),
+            );
+            let tcp = grasp.tcp(&nut, 0.0, Vector3::zeros(), 0.0);
+            let rel = nut.inverse() * tcp;
+            let goal = place.object_goal(&nut, &rel, &peg, 0.13, Vector3::zeros(), 0.0);
+            let tcp_goal = goal * rel;
+            assert!(
+                tcp_goal.translation.x < goal.translation.x + 0.03,
+                "yaw {nut_yaw}: hand beyond the peg"
+            );
+            assert!((goal.translation.z - 0.16).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn unsupported_tasks_say_so() {
+        let task = hitl_core::task::builtin("coffee").unwrap().unwrap();
+        let err = TaskSkills::for_task(&task).unwrap_err();
+        assert!(err.to_string().contains("coffee"), "{err}");
+    }
+}

@@ -1,0 +1,229 @@
+//! The scripted operator against a [`Simulator`] directly (no DDS): what the tests and the
+//! `operator_bench` bench run.
+//!
+//! [`run_trial`] plays the gate's part: the OSC active, the human's twist and gripper
+//! commands applied each control period, the task state watched. [`pre_contact`] builds the
+//! state TAMP hands over at a human `attach` step: the object held above its target (the
+//! earlier goals already achieved), a little off as a planner's pre-contact pose would be.
+
+use hitl_core::se3::Pose;
+use hitl_core::{IkParams, IkSolver};
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{rngs::ChaCha8Rng, RngExt, SeedableRng};
+
+use super::skills::{yaw_of, TaskSkills};
+use super::{NeededAction, Observation, OperatorError, ScriptedOperator};
+use crate::{SimError, Simulator, Strictness};
+
+/// Errors of a trial.
+#[derive(Debug, thiserror::Error)]
+pub enum TrialError {
+    /// The simulator failed.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The operator cannot do the task.
+    #[error(transparent)]
+    Operator(#[from] OperatorError),
+    /// The controller switch to the OSC failed.
+    #[error("switching to the OSC: {0}")]
+    Switch(String),
+    /// No such `Attached` goal in the task.
+    #[error("task {task:?} has no goal Attached({object}, {target})")]
+    NoSuchGoal {
+        /// Task.
+        task: String,
+        /// Object.
+        object: String,
+        /// Target.
+        target: String,
+    },
+    /// No arm configuration reaches the pre-contact pose.
+    #[error("no IK solution for the pre-contact pose of {object}")]
+    Unreachable {
+        /// The held object.
+        object: String,
+    },
+}
+
+/// What the human sees of `sim` now (true poses, base frame).
+pub fn observe(sim: &Simulator) -> Result<Observation, SimError> {
+    let status = sim.task_status()?;
+    let js = sim.joint_state();
+    Ok(Observation {
+        time_s: sim.time_s(),
+        ee_pose: sim.ee_pose_in_base(),
+        gripper_opening_m: js.position[7] + js.position[8],
+        objects: sim
+            .objects(false)
+            .into_iter()
+            .map(|o| (o.name, o.pose_in_base))
+            .collect(),
+        holding: status.holding().into_iter().map(str::to_string).collect(),
+        success: status.report.success,
+    })
+}
+
+/// How a trial went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialResult {
+    /// Whether the trial's aim was reached: the task's success (`full_teleop`) or the attach
+    /// goal (`attach`), within the step limit.
+    pub success: bool,
+    /// Control steps from the hand-off until the aim first held (`None`: never).
+    pub effect_steps: Option<u64>,
+    /// Control steps from the hand-off until the human said "done" (`None`: never).
+    pub done_steps: Option<u64>,
+    /// Control steps run.
+    pub steps: u64,
+    /// The human's counts.
+    pub stats: super::OperatorStats,
+}
+
+/// Activates the OSC (what the gate does before a human segment).
+pub fn use_osc(sim: &mut Simulator) -> Result<(), TrialError> {
+    sim.switch_controllers(
+        &["osc_controller".to_string()],
+        &["joint_position_controller".to_string()],
+        Strictness::BestEffort,
+    )
+    .map(|_| ())
+    .map_err(|e| TrialError::Switch(e.to_string()))
+}
+
+/// Runs one human segment of `action` on `sim` for at most `max_steps` control steps. For
+/// `attach`, the aim is `Attached(goal.0, goal.1)`; for `full_teleop`, the task's success.
+/// The trial runs on until the human says done (or the limit), as a gate waiting for the
+/// effect would stop it at `effect_steps`.
+pub fn run_trial(
+    sim: &mut Simulator,
+    human: &mut ScriptedOperator,
+    action: NeededAction,
+    goal: Option<(&str, &str)>,
+    max_steps: u64,
+) -> Result<TrialResult, TrialError> {
+    use_osc(sim)?;
+    let start = sim.step_count();
+    human.hand_off(action, sim.time_s());
+    let want = goal.map(|(o, t)| format!("Attached({o}, {t})"));
+    let mut effect_steps = None;
+    let mut done_steps = None;
+    while sim.step_count() - start < max_steps {
+        let obs = observe(sim)?;
+        let aim_holds = match &want {
+            Some(l) => obs.holding.iter().any(|h| h == l),
+            None => obs.success,
+        };
+        if aim_holds && effect_steps.is_none() {
+            effect_steps = Some(sim.step_count() - start);
+        }
+        let cmd = human.step(&obs);
+        if cmd.segment_done && done_steps.is_none() {
+            done_steps = Some(sim.step_count() - start);
+        }
+        if done_steps.is_some() {
+            break;
+        }
+        let t = sim.time_s();
+        // The human's numbers are finite and in range by construction; a refusal would be a bug.
+        sim.command_twist(&cmd.twist, t)
+            .map_err(|e| TrialError::Switch(e.to_string()))?;
+        sim.command_gripper(&[cmd.gripper])
+            .map_err(|e| TrialError::Switch(e.to_string()))?;
+        sim.step();
+    }
+    let end = observe(sim)?;
+    let holds_now = match &want {
+        Some(l) => end.holding.iter().any(|h| h == l),
+        None => end.success,
+    };
+    Ok(TrialResult {
+        success: holds_now && effect_steps.is_some(),
+        effect_steps,
+        done_steps,
+        steps: sim.step_count() - start,
+        stats: human.stats(),
+    })
+}
+
+/// Arm joints putting the TCP at `tcp_in_base`, or `None`.
+fn ik(sim: &Simulator, tcp_in_base: &Pose) -> Option<[f64; 7]> {
+    let chain = &sim.world().panda().arm;
+    let mut solver = IkSolver::new(chain, IkParams::default()).ok()?;
+    let sol = solver.solve(tcp_in_base, sim.world().q_arm()).ok()?;
+    sol.q.try_into().ok()
+}
+
+/// Puts `sim` in the state TAMP hands over for `Attached(object, target)`: every earlier
+/// `Attached` goal achieved (its object set at its placed pose and settled), `object` held in
+/// the task's grasp, over its target at the height where it just clears it, off by up to
+/// `offset_m` horizontally and `yaw_offset_rad` in yaw (drawn from `seed`), the OSC active.
+pub fn pre_contact(
+    sim: &mut Simulator,
+    object: &str,
+    target: &str,
+    offset_m: f64,
+    yaw_offset_rad: f64,
+    seed: u64,
+) -> Result<(), TrialError> {
+    let task = sim.task().clone();
+    let skills = TaskSkills::for_task(&task)?;
+    let no_goal = || TrialError::NoSuchGoal {
+        task: task.name.clone(),
+        object: object.to_string(),
+        target: target.to_string(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0fc0_7ac7);
+    let index = |sim: &Simulator, name: &str| sim.world().object_index(name).ok_or_else(no_goal);
+    let base = *sim.world().robot_base();
+    // Earlier goals: placed exactly.
+    for (o, t) in task.attachments() {
+        if o == object && t == target {
+            break;
+        }
+        let p = skills.place(&o, &t).ok_or_else(no_goal)?;
+        let (io, it) = (index(sim, &o)?, index(sim, &t)?);
+        let tp = sim.world().object_pose(it);
+        let mut placed = tp;
+        placed.translation.z += p.final_dz_m + 0.0005;
+        sim.world_mut().set_object_pose(io, &placed);
+        for _ in 0..10 {
+            sim.step();
+        }
+    }
+    let p = *skills.place(object, target).ok_or_else(no_goal)?;
+    let g = *skills.grasp(object).ok_or_else(no_goal)?;
+    let (io, it) = (index(sim, object)?, index(sim, target)?);
+    let target_in_base = base.inverse() * sim.world().object_pose(it);
+    let angle = rng.random_range(0.0..std::f64::consts::TAU);
+    let r = offset_m * rng.random_range(0.0..=1.0f64).sqrt();
+    let dyaw = rng.random_range(-yaw_offset_rad..=yaw_offset_rad);
+    // Among the symmetric yaws, the one that puts the hand nearest the robot.
+    let n = (std::f64::consts::TAU / p.yaw_symmetry_rad)
+        .round()
+        .max(1.0) as usize;
+    let mut best: Option<(f64, Pose, Pose)> = None;
+    for k in 0..n {
+        let yaw = yaw_of(&target_in_base) + k as f64 * p.yaw_symmetry_rad + dyaw;
+        let mut obj = Pose::from_parts(
+            target_in_base.translation,
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+        );
+        obj.translation.vector += Vector3::new(r * angle.cos(), r * angle.sin(), p.clear_dz_m);
+        let tcp = g.tcp(&obj, 0.0, Vector3::zeros(), 0.0);
+        let cost = tcp.translation.x + 0.01 * yaw_of(&tcp).abs();
+        if best.as_ref().is_none_or(|b| cost < b.0) {
+            best = Some((cost, obj, tcp));
+        }
+    }
+    let (_, obj, tcp) = best.ok_or_else(no_goal)?;
+    let q = ik(sim, &tcp).ok_or_else(|| TrialError::Unreachable {
+        object: object.to_string(),
+    })?;
+    // The fingers on the object, closed on it, as TAMP's grasp left them.
+    sim.world_mut().teleport_robot(&q, g.finger_m);
+    sim.world_mut().set_object_pose(io, &(base * obj));
+    sim.command_gripper(&[1.0])
+        .map_err(|e| TrialError::Switch(e.to_string()))?;
+    sim.world_mut().force_grasp(io);
+    use_osc(sim)
+}

@@ -1,0 +1,93 @@
+//! The scripted operator against the simulator directly (no DDS): conventional teleoperation
+//! (`full_teleop`) of Square from a reset, and the human `attach` step from a pre-contact pose.
+
+use sim_robot::operator::trial::{pre_contact, run_trial};
+use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator};
+use sim_robot::sim::load_task;
+use sim_robot::{NoiseLevel, SimConfig, Simulator};
+
+fn sim(task: &str, seed: u64) -> Simulator {
+    Simulator::builtin(SimConfig::default(), task, seed, NoiseLevel::None).unwrap()
+}
+
+fn human(task: &str, seed: u64, model: HumanModel) -> ScriptedOperator {
+    ScriptedOperator::new(load_task(task).unwrap(), model, seed).unwrap()
+}
+
+#[test]
+fn full_teleop_square_from_a_reset_succeeds_and_success_is_detected() {
+    for seed in [1, 2] {
+        let mut s = sim("square", seed);
+        assert!(!s.task_status().unwrap().report.success);
+        let mut h = human("square", seed, HumanModel::default());
+        let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 1200).unwrap();
+        assert!(r.success, "seed {seed}: {r:?}");
+        assert!(s.task_status().unwrap().report.success, "seed {seed}");
+        // The human said done once it saw success, not before.
+        let (effect, done) = (r.effect_steps.unwrap(), r.done_steps.unwrap());
+        assert!(done >= effect, "seed {seed}: {r:?}");
+    }
+}
+
+#[test]
+fn attach_square_inserts_the_held_nut_and_lets_go() {
+    let mut s = sim("square", 4);
+    pre_contact(&mut s, "square_nut", "square_peg", 0.005, 0.1, 4).unwrap();
+    assert!(s.world().held().is_some());
+    assert!(!s.task_status().unwrap().report.success);
+    let mut h = human("square", 4, HumanModel::default());
+    let r = run_trial(
+        &mut s,
+        &mut h,
+        NeededAction::Attach,
+        Some(("square_nut", "square_peg")),
+        400,
+    )
+    .unwrap();
+    assert!(r.success, "{r:?}");
+    assert!(s.world().held().is_none(), "the nut is still in the hand");
+    assert!(r.done_steps.is_some(), "{r:?}");
+}
+
+#[test]
+fn a_fumbled_insertion_is_noticed_and_retried() {
+    // The first try misaligned by 12 mm (more than the 6.75 mm clearance): the nut lands on the
+    // peg's top, the human sees the stall, backs off, re-aims and gets it in.
+    let model = HumanModel {
+        fumble_probability: 1.0,
+        ..HumanModel::default()
+    };
+    let mut s = sim("square", 5);
+    pre_contact(&mut s, "square_nut", "square_peg", 0.0, 0.0, 5).unwrap();
+    let mut h = human("square", 5, model);
+    let r = run_trial(
+        &mut s,
+        &mut h,
+        NeededAction::Attach,
+        Some(("square_nut", "square_peg")),
+        400,
+    )
+    .unwrap();
+    assert!(r.stats.fumbles >= 1 && r.stats.blocked >= 1, "{r:?}");
+    assert!(r.success, "{r:?}");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_commands() {
+    let run = |seed| {
+        let mut s = sim("stack_three", 3);
+        pre_contact(&mut s, "cube_a", "cube_b", 0.005, 0.1, 3).unwrap();
+        let mut h = human("stack_three", seed, HumanModel::default());
+        run_trial(
+            &mut s,
+            &mut h,
+            NeededAction::Attach,
+            Some(("cube_a", "cube_b")),
+            200,
+        )
+        .unwrap();
+        s.ee_pose_in_base()
+    };
+    assert_eq!(run(7), run(7));
+    assert_ne!(run(7), run(8));
+}
