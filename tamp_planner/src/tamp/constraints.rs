@@ -1,0 +1,421 @@
+//! The learned-constraints file of decision 0006 (`hitl-tamp-constraints/v1`) and the
+//! documented per-task defaults used when a task has no file.
+//!
+//! An entry pairs a `PreAttach` pose (the object in the target's frame) with an `AttachGrasp`
+//! (the object in the `panda_hand_tcp` frame) from the same demonstration; the planner draws
+//! entries uniformly and always uses both halves of one entry together.
+
+use std::path::{Path, PathBuf};
+
+use hitl_core::se3::Pose;
+use hitl_core::task::{ObjectRole, TaskDef};
+use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
+use serde_json::Value as Json;
+
+use super::grasps::{grasp_candidates, GraspCandidate};
+
+/// The `format` string of a constraints file.
+pub const CONSTRAINTS_FORMAT: &str = "hitl-tamp-constraints/v1";
+
+/// Height of the default pre-attach pose above contact, metres (decision 0006's `delta_m`
+/// default: the object's lowest point this far above the target's highest point).
+pub const DEFAULT_DELTA_M: f64 = 0.05;
+
+/// Smallest distance from the Square nut's centre to the grasp point of its default attach
+/// grasps, metres (sim_robot README: nearer, the wrist meets the peg top before the nut
+/// reaches the table).
+pub const SQUARE_MIN_HANDLE_REACH_M: f64 = 0.065;
+
+/// One demonstrated (or default) pre-contact state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConstraintEntry {
+    /// The object's pose in the target's frame (`PreAttach`).
+    pub pre_attach: Pose,
+    /// The object's pose in the hand (`panda_hand_tcp`) frame (`AttachGrasp`).
+    pub attach_grasp: Pose,
+    /// Finger opening per finger while holding with this grasp, metres (from the object's
+    /// shape; files do not carry it).
+    pub finger_m: f64,
+}
+
+/// The entries of one `attach(object, …, target)` action.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttachConstraints {
+    /// The attached object.
+    pub object: String,
+    /// What it is attached to.
+    pub target: String,
+    /// Paired entries (never empty).
+    pub entries: Vec<ConstraintEntry>,
+}
+
+/// Where a task's constraints came from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConstraintSource {
+    /// A learned file.
+    File(PathBuf),
+    /// The documented defaults ([`default_constraints`]).
+    Defaults,
+}
+
+/// A task's learned (or default) `PreAttach` / `AttachGrasp` constraints.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Constraints {
+    /// Task name.
+    pub task: String,
+    /// Pre-contact distance of the demonstrations, metres.
+    pub delta_m: f64,
+    /// Per attach action.
+    pub actions: Vec<AttachConstraints>,
+    /// File or defaults.
+    pub source: ConstraintSource,
+}
+
+impl Constraints {
+    /// The entries for `attach(object, …, target)`, if any.
+    pub fn for_pair(&self, object: &str, target: &str) -> Option<&AttachConstraints> {
+        self.actions
+            .iter()
+            .find(|a| a.object == object && a.target == target)
+    }
+
+    /// The entries of any attach action of `object`.
+    pub fn for_object(&self, object: &str) -> Option<&AttachConstraints> {
+        self.actions.iter().find(|a| a.object == object)
+    }
+
+    /// Whether these are the documented defaults.
+    pub fn is_default(&self) -> bool {
+        self.source == ConstraintSource::Defaults
+    }
+}
+
+/// Why a constraints file was rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum ConstraintsError {
+    /// The file exists but could not be read.
+    #[error("cannot read constraints file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Not JSON.
+    #[error("constraints file {origin}: invalid JSON at line {line}, column {column}: {message}")]
+    Json {
+        /// The file.
+        origin: String,
+        /// Line (1-based).
+        line: usize,
+        /// Column (1-based).
+        column: usize,
+        /// What the parser said.
+        message: String,
+    },
+    /// A field is missing or wrong.
+    #[error("constraints file {origin}: {field}: {message}")]
+    Field {
+        /// The file.
+        origin: String,
+        /// JSON path of the field, e.g. `actions[0].pre_attach[2].quaternion_xyzw`.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Reads `<dir>/<task>.json`, or returns [`default_constraints`] when `dir` is `None` or the
+/// file does not exist (decision 0006: a missing file is not an error).
+pub fn load_constraints(
+    dir: Option<&Path>,
+    task: &TaskDef,
+) -> Result<Constraints, ConstraintsError> {
+    let Some(dir) = dir else {
+        return Ok(default_constraints(task));
+    };
+    let path = dir.join(format!("{}.json", task.name));
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let mut c = parse_constraints(&text, &path.display().to_string(), task)?;
+            c.source = ConstraintSource::File(path);
+            Ok(c)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(default_constraints(task)),
+        Err(source) => Err(ConstraintsError::Io { path, source }),
+    }
+}
+
+/// Parses a constraints file for `task` (`origin` names it in errors). Rejects another
+/// `format`, another task, objects or targets the task does not have, non-finite numbers,
+/// non-unit quaternions (|‖q‖ − 1| > 1e-3), unequal `pre_attach` / `attach_grasp` lengths and
+/// empty lists.
+pub fn parse_constraints(
+    text: &str,
+    origin: &str,
+    task: &TaskDef,
+) -> Result<Constraints, ConstraintsError> {
+    let json: Json = serde_json::from_str(text).map_err(|e| ConstraintsError::Json {
+        origin: origin.to_string(),
+        line: e.line(),
+        column: e.column(),
+        message: e.to_string(),
+    })?;
+    let err = |field: &str, message: String| ConstraintsError::Field {
+        origin: origin.to_string(),
+        field: field.to_string(),
+        message,
+    };
+    let format = json
+        .get("format")
+        .and_then(Json::as_str)
+        .ok_or_else(|| err("format", "missing or not a string".into()))?;
+    if format != CONSTRAINTS_FORMAT {
+        return Err(err(
+            "format",
+            format!("expected {CONSTRAINTS_FORMAT:?}, got {format:?}"),
+        ));
+    }
+    let t = json
+        .get("task")
+        .and_then(Json::as_str)
+        .ok_or_else(|| err("task", "missing or not a string".into()))?;
+    if t != task.name {
+        return Err(err(
+            "task",
+            format!(
+                "the file is for task {t:?}, the request is for {:?}",
+                task.name
+            ),
+        ));
+    }
+    let delta_m = json
+        .get("delta_m")
+        .and_then(Json::as_f64)
+        .ok_or_else(|| err("delta_m", "missing or not a number".into()))?;
+    if !(delta_m.is_finite() && delta_m >= 0.0) {
+        return Err(err(
+            "delta_m",
+            format!("{delta_m} is not a finite length >= 0"),
+        ));
+    }
+    let actions = json
+        .get("actions")
+        .and_then(Json::as_array)
+        .ok_or_else(|| err("actions", "missing or not an array".into()))?;
+    if actions.is_empty() {
+        return Err(err("actions", "empty".into()));
+    }
+    let mut out = Vec::new();
+    for (i, a) in actions.iter().enumerate() {
+        let f = |s: &str| format!("actions[{i}].{s}");
+        let name = |key: &str| {
+            a.get(key)
+                .and_then(Json::as_str)
+                .ok_or_else(|| err(&f(key), "missing or not a string".into()))
+        };
+        let action = name("action")?;
+        if action != "attach" {
+            return Err(err(
+                &f("action"),
+                format!("unknown action {action:?} (only \"attach\")"),
+            ));
+        }
+        let object = name("object")?;
+        let target = name("target")?;
+        let obj = task.object(object).ok_or_else(|| {
+            err(
+                &f("object"),
+                format!("task {:?} has no object {object:?}", task.name),
+            )
+        })?;
+        if target != hitl_core::task::TABLE && task.object(target).is_none() {
+            return Err(err(
+                &f("target"),
+                format!("task {:?} has no object {target:?}", task.name),
+            ));
+        }
+        let poses = |key: &str| -> Result<Vec<Pose>, ConstraintsError> {
+            let list = a
+                .get(key)
+                .and_then(Json::as_array)
+                .ok_or_else(|| err(&f(key), "missing or not an array".into()))?;
+            if list.is_empty() {
+                return Err(err(&f(key), "empty".into()));
+            }
+            list.iter()
+                .enumerate()
+                .map(|(k, p)| parse_pose(p).map_err(|m| err(&f(&format!("{key}[{k}]")), m)))
+                .collect()
+        };
+        let pre = poses("pre_attach")?;
+        let grasp = poses("attach_grasp")?;
+        if pre.len() != grasp.len() {
+            return Err(err(
+                &f("attach_grasp"),
+                format!(
+                    "{} entries but pre_attach has {} (entry k of both comes from demo k)",
+                    grasp.len(),
+                    pre.len()
+                ),
+            ));
+        }
+        let entries = pre
+            .into_iter()
+            .zip(grasp)
+            .map(|(pre_attach, attach_grasp)| ConstraintEntry {
+                finger_m: finger_for_grasp(obj, &attach_grasp),
+                pre_attach,
+                attach_grasp,
+            })
+            .collect();
+        out.push(AttachConstraints {
+            object: object.to_string(),
+            target: target.to_string(),
+            entries,
+        });
+    }
+    Ok(Constraints {
+        task: task.name.clone(),
+        delta_m,
+        actions: out,
+        source: ConstraintSource::Defaults,
+    })
+}
+
+fn parse_pose(p: &Json) -> Result<Pose, String> {
+    let nums = |key: &str, n: usize| -> Result<Vec<f64>, String> {
+        let v = p
+            .get(key)
+            .and_then(Json::as_array)
+            .ok_or_else(|| format!("{key}: missing or not an array"))?;
+        if v.len() != n {
+            return Err(format!("{key}: expected {n} numbers, got {}", v.len()));
+        }
+        v.iter()
+            .map(|x| {
+                x.as_f64()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| format!("{key}: {x} is not a finite number"))
+            })
+            .collect()
+    };
+    let t = nums("position", 3)?;
+    let q = nums("quaternion_xyzw", 4)?;
+    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if (norm - 1.0).abs() > 1e-3 {
+        return Err(format!("quaternion_xyzw: norm {norm:.6} is not 1 (±1e-3)"));
+    }
+    Ok(Pose::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2])),
+    ))
+}
+
+/// Finger opening per finger for a grasp given as the object's pose in the TCP frame: the
+/// opening of the nearest generated grasp candidate, or fully open (0.04 m) if none is near.
+fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
+    let c = grasp_candidates(obj);
+    c.iter()
+        .map(|g| {
+            let d = hitl_core::se3::pose_distance(&g.tcp_t_obj, tcp_t_obj);
+            (d.position_m + 0.05 * d.angle_rad, g.finger_m)
+        })
+        .filter(|(d, _)| *d < 0.02)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map_or(super::grasps::OPEN_FINGER_M, |(_, f)| f)
+}
+
+/// The documented defaults of a task, one action per `Attached(object, target)` goal:
+/// - `pre_attach`: the object upright (its initial region's `base_rpy`), its origin above the
+///   target's origin (for Coffee: above the holder axis, `coffee_machine.holder_axis`), its
+///   lowest point [`DEFAULT_DELTA_M`] above the target's highest point, turned by each
+///   quarter turn about z relative to the target (4 poses);
+/// - `attach_grasp`: every top-down grasp candidate of the object's shape
+///   ([`grasp_candidates`]) in that upright orientation (Square: only those on the handle at
+///   least [`SQUARE_MIN_HANDLE_REACH_M`] from the nut's centre);
+/// - entries: every (pre_attach, attach_grasp) pair, so a uniform draw of an entry is a
+///   uniform draw of both.
+pub fn default_constraints(task: &TaskDef) -> Constraints {
+    let mut actions = Vec::new();
+    for (object, target) in task.attachments() {
+        let Some(obj) = task.object(&object) else {
+            continue;
+        };
+        let upright = obj
+            .initial
+            .as_ref()
+            .map_or_else(UnitQuaternion::identity, |r| r.base_rotation());
+        let up = Vector3::z();
+        let joints = task.initial_joint_positions();
+        // Object: lowest point relative to its origin when upright.
+        let obj_low = obj.lowest_z_m(
+            &Pose::from_parts(Translation3::identity(), upright),
+            &joints,
+        );
+        let (target_top, xy) = match task.object(&target) {
+            Some(t) => {
+                let top = t
+                    .shapes_at(&joints)
+                    .iter()
+                    .map(|(p, s)| s.max_along(p, &up))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let site = (task.name.starts_with("coffee"))
+                    .then(|| t.site("holder_axis"))
+                    .flatten()
+                    .map(|(_, s)| Vector3::new(s.xyz[0], s.xyz[1], 0.0));
+                (top, site.unwrap_or_else(Vector3::zeros))
+            }
+            None => (0.0, Vector3::zeros()),
+        };
+        let z = target_top - obj_low + DEFAULT_DELTA_M;
+        let pres: Vec<Pose> = (0..4)
+            .map(|k| {
+                let yaw = UnitQuaternion::from_axis_angle(
+                    &Vector3::z_axis(),
+                    f64::from(k) * std::f64::consts::FRAC_PI_2,
+                );
+                Pose::from_parts(Translation3::new(xy.x, xy.y, z), yaw * upright)
+            })
+            .collect();
+        let grasps: Vec<GraspCandidate> = grasp_candidates(obj)
+            .into_iter()
+            .filter(|g| {
+                // Top-down when the object is upright.
+                let approach = upright * (g.tcp_t_obj.inverse().rotation * Vector3::z());
+                approach.z < -0.9
+            })
+            .filter(|g| {
+                if task.name.starts_with("square") && obj.role == ObjectRole::Movable {
+                    let p = g.tcp_t_obj.inverse().translation.vector;
+                    p.x >= SQUARE_MIN_HANDLE_REACH_M && p.y.abs() < 0.005
+                } else {
+                    true
+                }
+            })
+            .collect();
+        let mut entries = Vec::new();
+        for pre in &pres {
+            for g in &grasps {
+                entries.push(ConstraintEntry {
+                    pre_attach: *pre,
+                    attach_grasp: g.tcp_t_obj,
+                    finger_m: g.finger_m,
+                });
+            }
+        }
+        if !entries.is_empty() {
+            actions.push(AttachConstraints {
+                object,
+                target,
+                entries,
+            });
+        }
+    }
+    Constraints {
+        task: task.name.clone(),
+        delta_m: DEFAULT_DELTA_M,
+        actions,
+        source: ConstraintSource::Defaults,
+    }
+}

@@ -1,0 +1,728 @@
+//! The Rust streams bound to the symbolic planner: grasp, placement and learned samplers,
+//! inverse kinematics, motion planning and the trajectory safety test.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+use hitl_core::collision::{CollisionWorld, ObjectKind};
+use hitl_core::panda;
+use hitl_core::se3::Pose;
+use hitl_core::task::{ObjectRole, TaskDef, TABLE};
+use hitl_core::{IkParams, IkSolver};
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use rand::seq::SliceRandom;
+use rand::{rngs::ChaCha8Rng, RngExt, SeedableRng};
+use tamp_symbolic::{ObjRef, StreamCall, StreamEvaluator, StreamResult};
+
+use super::constraints::Constraints;
+use super::grasps::{grasp_candidates, OPEN_FINGER_M};
+use super::Scene;
+use crate::motion::space::{distance, segment_valid};
+use crate::motion::{
+    plan_and_simplify, ArmCollisionChecker, ArmConfig, PandaMotion, RrtConnect, RrtConnectParams,
+    SimplifyParams, ValidityChecker,
+};
+
+/// Height of pre-grasp and pre-place configurations above the grasp, metres (base z).
+pub const APPROACH_HEIGHT_M: f64 = 0.1;
+/// Resolution of the dense re-check of trajectories (`test-safe`, validation), radians.
+pub const RECHECK_RESOLUTION_RAD: f64 = 1.0 / 64.0;
+/// Largest joint-space distance between a pre-grasp and its grasp, radians (keeps the
+/// straight joint-space approach close to the straight Cartesian line).
+pub const MAX_APPROACH_RAD: f64 = 1.0;
+/// Largest deviation of the approach's joint-space midpoint from the Cartesian line, metres.
+pub const MAX_APPROACH_DEVIATION_M: f64 = 0.01;
+/// Sphere cover tolerance of a held object, metres.
+pub const HELD_COVER_M: f64 = 0.004;
+/// Most spheres in a held object's cover.
+pub const HELD_MAX_SPHERES: usize = 1024;
+/// Wall-clock cap of one motion-planning call, seconds.
+pub const MOTION_TIMEOUT_S: f64 = 0.25;
+/// Cosine below which a grasp's approach counts as top-down (approach z < −0.7: within
+/// about 45° of straight down).
+pub const TOP_DOWN_COS: f64 = -0.7;
+/// Links that may touch a held object.
+pub const TOUCH_LINKS: [&str; 3] = [
+    panda::HAND_LINK,
+    panda::FINGER_LINKS[0],
+    panda::FINGER_LINKS[1],
+];
+
+/// A grasp: the object's pose in the TCP frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspValue {
+    /// Serial id (unique per request).
+    pub id: u64,
+    /// The grasped object.
+    pub object: String,
+    /// The object's pose in the `panda_hand_tcp` frame.
+    pub tcp_t_obj: Pose,
+    /// Finger opening per finger when closed on the object, metres.
+    pub finger_m: f64,
+    /// The constraints-file entry it came from (learned `AttachGrasp`).
+    pub entry: Option<usize>,
+}
+
+/// An object pose in the robot base frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseValue {
+    /// The object.
+    pub object: String,
+    /// Pose in the base frame.
+    pub pose: Pose,
+    /// The constraints-file entry it came from (learned `PreAttach`).
+    pub entry: Option<usize>,
+    /// Whether it is the observed pose (the object is there now).
+    pub observed: bool,
+}
+
+/// An arm configuration, with the pre-grasp it is approached from (grasp and place
+/// configurations) or none.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfValue {
+    /// Joint positions, rad.
+    pub q: ArmConfig,
+    /// The pre-grasp configuration ([`APPROACH_HEIGHT_M`] above), approached in a straight
+    /// joint-space line.
+    pub pre: Option<ArmConfig>,
+}
+
+/// How a trajectory segment is checked.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SegmentKind {
+    /// Hand empty, fingers open, against the whole scene.
+    Free,
+    /// Carrying `object` (attached with its grasp), against the scene without it.
+    Holding,
+    /// The straight lift off (or descent onto) a support while holding: the robot only, with
+    /// the fingers closed on the object, against the scene without it (the object leaves or
+    /// reaches contact with its support on this segment).
+    Lift,
+}
+
+/// A piece of a trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// Waypoints (straight joint-space lines between them).
+    pub path: Vec<ArmConfig>,
+    /// How it was checked.
+    pub kind: SegmentKind,
+}
+
+/// A trajectory: its segments, and what is held.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajValue {
+    /// Segments in order; each starts where the previous ends.
+    pub segments: Vec<Segment>,
+    /// The held object's grasp, for holding motions.
+    pub held: Option<Arc<GraspValue>>,
+}
+
+impl TrajValue {
+    /// Every waypoint in order, without repeats.
+    pub fn waypoints(&self) -> Vec<ArmConfig> {
+        let mut out: Vec<ArmConfig> = Vec::new();
+        for s in &self.segments {
+            for q in &s.path {
+                if out.last().is_none_or(|l| distance(l, q) > 1e-12) {
+                    out.push(*q);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// A continuous value of the planner.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    /// A grasp.
+    Grasp(Arc<GraspValue>),
+    /// An object pose.
+    Pose(Arc<PoseValue>),
+    /// A configuration.
+    Conf(Arc<ConfValue>),
+    /// A trajectory.
+    Traj(Arc<TrajValue>),
+}
+
+fn hash_str(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// The streams of one request.
+pub(crate) struct Streams<'a> {
+    pub task: &'a TaskDef,
+    pub motion: &'a PandaMotion,
+    pub constraints: &'a Constraints,
+    pub scene: &'a Scene,
+    pub seed: u64,
+    pub deadline: Instant,
+    pub named: HashMap<String, Value>,
+    next_id: u64,
+    held_worlds: HashMap<u64, Arc<CollisionWorld>>,
+    without_worlds: HashMap<String, Arc<CollisionWorld>>,
+    grasp_cache: HashMap<String, Vec<(Pose, f64)>>,
+    open_config: Vec<f64>,
+}
+
+impl<'a> Streams<'a> {
+    pub fn new(
+        task: &'a TaskDef,
+        motion: &'a PandaMotion,
+        constraints: &'a Constraints,
+        scene: &'a Scene,
+        seed: u64,
+        deadline: Instant,
+    ) -> Self {
+        let open_config = motion
+            .panda
+            .configuration(&panda::READY, OPEN_FINGER_M)
+            .expect("READY is a valid configuration");
+        Self {
+            task,
+            motion,
+            constraints,
+            scene,
+            seed,
+            deadline,
+            named: HashMap::new(),
+            next_id: 1,
+            held_worlds: HashMap::new(),
+            without_worlds: HashMap::new(),
+            grasp_cache: HashMap::new(),
+            open_config,
+        }
+    }
+
+    fn id(&mut self) -> u64 {
+        self.next_id += 1;
+        self.next_id
+    }
+
+    fn config_with_fingers(&self, finger_m: f64) -> Vec<f64> {
+        self.motion
+            .panda
+            .configuration(&panda::READY, finger_m.clamp(0.0, OPEN_FINGER_M))
+            .expect("READY is a valid configuration")
+    }
+
+    fn checker<'w>(&self, world: &'w CollisionWorld, finger_m: f64) -> ArmCollisionChecker<'w> {
+        ArmCollisionChecker::new(
+            world,
+            &self.motion.panda.arm,
+            if finger_m >= OPEN_FINGER_M {
+                self.open_config.clone()
+            } else {
+                self.config_with_fingers(finger_m)
+            },
+            0.0,
+        )
+        .expect("the Panda arm has 7 joints and a valid base configuration")
+    }
+
+    /// The scene without `object`.
+    pub fn world_without(&mut self, object: &str) -> Arc<CollisionWorld> {
+        if let Some(w) = self.without_worlds.get(object) {
+            return w.clone();
+        }
+        let mut w = self.scene.world.clone();
+        if let Some(id) = w.object_id(object) {
+            w.remove_object(id).expect("not held in the scene world");
+        }
+        let w = Arc::new(w);
+        self.without_worlds.insert(object.to_string(), w.clone());
+        w
+    }
+
+    /// The scene with `object` at `pose` (base frame).
+    fn world_with_object_at(&self, object: &str, pose: &Pose) -> Option<CollisionWorld> {
+        let mut w = self.scene.world.clone();
+        match w.object_id(object) {
+            Some(id) => w.set_object_pose(id, *pose).ok()?,
+            None => {
+                let o = self.task.object(object)?;
+                w.add_object(
+                    object,
+                    ObjectKind::Movable,
+                    *pose,
+                    o.shapes_at(&self.scene.joints),
+                )
+                .ok()?;
+            }
+        }
+        Some(w)
+    }
+
+    /// The scene with `g.object` attached to the TCP with `g`.
+    pub fn held_world(&mut self, g: &GraspValue) -> Option<Arc<CollisionWorld>> {
+        if let Some(w) = self.held_worlds.get(&g.id) {
+            return Some(w.clone());
+        }
+        let w = Arc::new(held_world(
+            self.task,
+            &self.scene.world,
+            &self.scene.joints,
+            g,
+        )?);
+        self.held_worlds.insert(g.id, w.clone());
+        Some(w)
+    }
+
+    fn value<'v>(&'v self, r: &ObjRef<'v, Value>) -> Option<&'v Value> {
+        match r {
+            ObjRef::Value(v) => Some(v),
+            ObjRef::Named(n) => self.named.get(*n),
+        }
+    }
+
+    fn body<'v>(r: &ObjRef<'v, Value>) -> Option<&'v str> {
+        match r {
+            ObjRef::Named(n) => Some(n),
+            ObjRef::Value(_) => None,
+        }
+    }
+
+    fn grasp(&self, r: &ObjRef<'_, Value>) -> Option<Arc<GraspValue>> {
+        match self.value(r)? {
+            Value::Grasp(g) => Some(g.clone()),
+            _ => None,
+        }
+    }
+
+    fn pose(&self, r: &ObjRef<'_, Value>) -> Option<Arc<PoseValue>> {
+        match self.value(r)? {
+            Value::Pose(p) => Some(p.clone()),
+            _ => None,
+        }
+    }
+
+    fn conf(&self, r: &ObjRef<'_, Value>) -> Option<Arc<ConfValue>> {
+        match self.value(r)? {
+            Value::Conf(c) => Some(c.clone()),
+            _ => None,
+        }
+    }
+
+    /// A permutation of `0..n`, fixed for the request's seed and `key`.
+    fn permutation(&self, key: &str, n: usize) -> Vec<usize> {
+        let mut v: Vec<usize> = (0..n).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ hash_str(key));
+        v.shuffle(&mut rng);
+        v
+    }
+
+    /// Top-down grasp candidates of `object` at its current pose, in the request's order.
+    fn grasps_of(&mut self, object: &str) -> &[(Pose, f64)] {
+        if !self.grasp_cache.contains_key(object) {
+            let list = match (self.task.object(object), self.scene.poses.get(object)) {
+                (Some(o), Some(pose)) => {
+                    let c = grasp_candidates(o);
+                    let perm = self.permutation(object, c.len());
+                    perm.into_iter()
+                        .map(|i| &c[i])
+                        .filter(|g| (pose.rotation * g.approach_in_object()).z < TOP_DOWN_COS)
+                        .map(|g| (g.tcp_t_obj, g.finger_m))
+                        .collect()
+                }
+                _ => Vec::new(),
+            };
+            self.grasp_cache.insert(object.to_string(), list);
+        }
+        &self.grasp_cache[object]
+    }
+
+    fn sample_grasp(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let o = Self::body(&call.inputs[0])?.to_string();
+        let (tcp_t_obj, finger_m) = *self.grasps_of(&o).get(call.call_index as usize)?;
+        let id = self.id();
+        Some(vec![Value::Grasp(Arc::new(GraspValue {
+            id,
+            object: o,
+            tcp_t_obj,
+            finger_m,
+            entry: None,
+        }))])
+    }
+
+    fn entry_index(&self, object: &str, n: usize, call_index: u32) -> Option<usize> {
+        self.permutation(&format!("entries/{object}"), n)
+            .get(call_index as usize)
+            .copied()
+    }
+
+    fn sample_attach_grasp(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let o = Self::body(&call.inputs[0])?.to_string();
+        let ac = self.constraints.for_object(&o)?;
+        let e = self.entry_index(&o, ac.entries.len(), call.call_index)?;
+        let entry = &ac.entries[e];
+        let (tcp_t_obj, finger_m) = (entry.attach_grasp, entry.finger_m);
+        let id = self.id();
+        Some(vec![Value::Grasp(Arc::new(GraspValue {
+            id,
+            object: o,
+            tcp_t_obj,
+            finger_m,
+            entry: Some(e),
+        }))])
+    }
+
+    fn sample_pre_attach(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let o = Self::body(&call.inputs[0])?;
+        let t = Self::body(&call.inputs[1])?;
+        let ac = self.constraints.for_pair(o, t)?;
+        let e = self.entry_index(o, ac.entries.len(), call.call_index)?;
+        let target = *self.scene.poses.get(t)?;
+        Some(vec![Value::Pose(Arc::new(PoseValue {
+            object: o.to_string(),
+            pose: target * ac.entries[e].pre_attach,
+            entry: Some(e),
+            observed: false,
+        }))])
+    }
+
+    /// A stable placement on the table: the object's current tilt, a random yaw, a random
+    /// position on the table within reach, resting on the top, clear of the other objects'
+    /// bounding boxes by 1 cm.
+    fn sample_pose(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let o = Self::body(&call.inputs[0])?;
+        let r = Self::body(&call.inputs[1])?;
+        if r != TABLE {
+            return None;
+        }
+        let def = self.task.object(o)?;
+        let current = *self.scene.poses.get(o)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(call.seed);
+        let base = self.task.robot_base.pose();
+        let base_inv = base.inverse();
+        for _ in 0..20 {
+            let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            let x = rng.random_range(0.35..0.7);
+            let y = rng.random_range(-0.3..0.3);
+            let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * current.rotation;
+            let mut world_pose = base * Pose::from_parts(Translation3::new(x, y, 0.0), rot);
+            let low = def.lowest_z_m(&world_pose, &self.scene.joints);
+            world_pose.translation.z += self.task.table_top_z_m + 0.001 - low;
+            let pose = base_inv * world_pose;
+            if self.placement_clear(o, &pose) {
+                return Some(vec![Value::Pose(Arc::new(PoseValue {
+                    object: o.to_string(),
+                    pose,
+                    entry: None,
+                    observed: false,
+                }))]);
+            }
+        }
+        None
+    }
+
+    fn placement_clear(&self, object: &str, pose: &Pose) -> bool {
+        let Some(def) = self.task.object(object) else {
+            return false;
+        };
+        let aabb = |p: &Pose, shapes: &[(Pose, hitl_core::geometry::Shape)]| {
+            let mut b = hitl_core::geometry::Aabb::empty();
+            for (sp, s) in shapes {
+                b = b.merged(&s.aabb(&(p * sp)));
+            }
+            b
+        };
+        let mine = aabb(pose, &def.shapes_at(&self.scene.joints));
+        self.task
+            .objects
+            .iter()
+            .filter(|o| o.name != object)
+            .all(|o| {
+                self.scene.poses.get(&o.name).is_none_or(|p| {
+                    let other = aabb(p, &o.shapes_at(&self.scene.joints));
+                    !mine.intersects(&other, 0.01)
+                })
+            })
+    }
+
+    fn ik(
+        &self,
+        world: &CollisionWorld,
+        finger_m: f64,
+        tcp: &Pose,
+        seed_q: &ArmConfig,
+        rng_seed: u64,
+        accept_near: Option<&ArmConfig>,
+    ) -> Option<ArmConfig> {
+        let mut checker = self.checker(world, finger_m);
+        let mut solver = IkSolver::new(
+            &self.motion.panda.arm,
+            IkParams {
+                rng_seed,
+                max_attempts: if accept_near.is_some() { 4 } else { 12 },
+                ..IkParams::default()
+            },
+        )
+        .ok()?;
+        let sol = solver
+            .solve_filtered(tcp, seed_q, |q| {
+                let q: ArmConfig = q.try_into().expect("7 joints");
+                accept_near.is_none_or(|n| distance(n, &q) < MAX_APPROACH_RAD)
+                    && self.motion.bounds.check(&q).is_ok()
+                    && checker.is_valid(&q)
+            })
+            .ok()?;
+        sol.q.try_into().ok()
+    }
+
+    fn inverse_kinematics(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let o = Self::body(&call.inputs[0])?;
+        let g = self.grasp(&call.inputs[1])?;
+        let p = self.pose(&call.inputs[2])?;
+        let world = if p.observed {
+            self.scene.world.clone()
+        } else {
+            self.world_with_object_at(o, &p.pose)?
+        };
+        let tcp = p.pose * g.tcp_t_obj.inverse();
+        let q = self.ik(&world, OPEN_FINGER_M, &tcp, &self.scene.q0, call.seed, None)?;
+        let pre_tcp = Translation3::new(0.0, 0.0, APPROACH_HEIGHT_M) * tcp;
+        let pre = self.ik(&world, OPEN_FINGER_M, &pre_tcp, &q, call.seed ^ 1, Some(&q))?;
+        // The straight joint-space approach: collision-free with open fingers, and close to
+        // the Cartesian line.
+        let mut checker = self.checker(&world, OPEN_FINGER_M);
+        if !segment_valid(&mut checker, &pre, &q, RECHECK_RESOLUTION_RAD, false) {
+            return None;
+        }
+        let mid = crate::motion::space::interpolate(&pre, &q, 0.5);
+        let fk = self.motion.panda.arm.forward(&mid).ok()?;
+        let want = (tcp.translation.vector + pre_tcp.translation.vector) * 0.5;
+        if (fk.translation.vector - want).norm() > MAX_APPROACH_DEVIATION_M {
+            return None;
+        }
+        Some(vec![Value::Conf(Arc::new(ConfValue { q, pre: Some(pre) }))])
+    }
+
+    fn pre_attach_kinematics(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let g = self.grasp(&call.inputs[1])?;
+        let p = self.pose(&call.inputs[2])?;
+        if let (Some(a), Some(b)) = (g.entry, p.entry) {
+            if a != b {
+                return None;
+            }
+        }
+        let world = self.held_world(&g)?;
+        let tcp = p.pose * g.tcp_t_obj.inverse();
+        let q = self.ik(&world, g.finger_m, &tcp, &self.scene.q0, call.seed, None)?;
+        Some(vec![Value::Conf(Arc::new(ConfValue { q, pre: None }))])
+    }
+
+    fn rrt(
+        &self,
+        world: &CollisionWorld,
+        finger_m: f64,
+        start: &ArmConfig,
+        goal: &ArmConfig,
+        seed: u64,
+    ) -> Option<Vec<ArmConfig>> {
+        if distance(start, goal) < 1e-12 {
+            return Some(vec![*start]);
+        }
+        let left = self
+            .deadline
+            .saturating_duration_since(Instant::now())
+            .as_secs_f64();
+        if left <= 0.0 {
+            return None;
+        }
+        let mut checker = self.checker(world, finger_m);
+        let mut planner = RrtConnect::new(
+            self.motion.bounds,
+            RrtConnectParams {
+                seed,
+                timeout_s: left.min(MOTION_TIMEOUT_S),
+                ..RrtConnectParams::default()
+            },
+        )
+        .ok()?;
+        let plan = plan_and_simplify(
+            &mut planner,
+            &mut checker,
+            start,
+            &[*goal],
+            &SimplifyParams::default(),
+        )
+        .ok()?;
+        Some(plan.path)
+    }
+
+    fn plan_free_motion(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let q1 = self.conf(&call.inputs[0])?;
+        let q2 = self.conf(&call.inputs[1])?;
+        let start = q1.pre.unwrap_or(q1.q);
+        let goal = q2.pre.unwrap_or(q2.q);
+        let mut segments = Vec::new();
+        if let Some(pre) = q1.pre {
+            segments.push(Segment {
+                path: vec![q1.q, pre],
+                kind: SegmentKind::Free,
+            });
+        }
+        let path = self.rrt(&self.scene.world, OPEN_FINGER_M, &start, &goal, call.seed)?;
+        segments.push(Segment {
+            path,
+            kind: SegmentKind::Free,
+        });
+        if let Some(pre) = q2.pre {
+            segments.push(Segment {
+                path: vec![pre, q2.q],
+                kind: SegmentKind::Free,
+            });
+        }
+        Some(vec![Value::Traj(Arc::new(TrajValue {
+            segments,
+            held: None,
+        }))])
+    }
+
+    fn plan_holding_motion(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let q1 = self.conf(&call.inputs[0])?;
+        let q2 = self.conf(&call.inputs[1])?;
+        let o = Self::body(&call.inputs[2])?.to_string();
+        let g = self.grasp(&call.inputs[3])?;
+        let held = self.held_world(&g)?;
+        let without = self.world_without(&o);
+        let start = q1.pre.unwrap_or(q1.q);
+        let goal = q2.pre.unwrap_or(q2.q);
+        let mut segments = Vec::new();
+        let mut lift_checker = self.checker(&without, g.finger_m);
+        if let Some(pre) = q1.pre {
+            if !segment_valid(&mut lift_checker, &q1.q, &pre, RECHECK_RESOLUTION_RAD, true) {
+                return None;
+            }
+            segments.push(Segment {
+                path: vec![q1.q, pre],
+                kind: SegmentKind::Lift,
+            });
+        }
+        if let Some(pre) = q2.pre {
+            if !segment_valid(&mut lift_checker, &pre, &q2.q, RECHECK_RESOLUTION_RAD, true) {
+                return None;
+            }
+        }
+        let path = self.rrt(&held, g.finger_m, &start, &goal, call.seed)?;
+        segments.push(Segment {
+            path,
+            kind: SegmentKind::Holding,
+        });
+        if let Some(pre) = q2.pre {
+            segments.push(Segment {
+                path: vec![pre, q2.q],
+                kind: SegmentKind::Lift,
+            });
+        }
+        Some(vec![Value::Traj(Arc::new(TrajValue {
+            segments,
+            held: Some(g),
+        }))])
+    }
+
+    fn test_safe(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
+        let Some(Value::Traj(t)) = self.value(&call.inputs[0]).cloned() else {
+            return None;
+        };
+        let free = self.scene.world.clone();
+        for s in &t.segments {
+            let ok = match (&s.kind, &t.held) {
+                (SegmentKind::Free, _) => path_ok(&mut self.checker(&free, OPEN_FINGER_M), &s.path),
+                (SegmentKind::Holding, Some(g)) => {
+                    let w = self.held_world(g)?;
+                    path_ok(&mut self.checker(&w, g.finger_m), &s.path)
+                }
+                (SegmentKind::Lift, Some(g)) => {
+                    let w = self.world_without(&g.object);
+                    path_ok(&mut self.checker(&w, g.finger_m), &s.path)
+                }
+                (_, None) => false,
+            };
+            if !ok {
+                return None;
+            }
+        }
+        Some(vec![])
+    }
+}
+
+/// Whether every waypoint and segment of `path` is valid at [`RECHECK_RESOLUTION_RAD`].
+pub fn path_ok<C: ValidityChecker>(checker: &mut C, path: &[ArmConfig]) -> bool {
+    crate::motion::space::path_valid(checker, path, RECHECK_RESOLUTION_RAD)
+}
+
+/// `scene` with `g.object` attached to the TCP with `g` (added first if the scene lacks it).
+pub fn held_world(
+    task: &TaskDef,
+    scene: &CollisionWorld,
+    joints: &std::collections::BTreeMap<String, f64>,
+    g: &GraspValue,
+) -> Option<CollisionWorld> {
+    let mut w = scene.clone();
+    let id = match w.object_id(&g.object) {
+        Some(id) => id,
+        None => {
+            let o = task.object(&g.object)?;
+            if o.role != ObjectRole::Movable {
+                return None;
+            }
+            w.add_object(
+                &g.object,
+                ObjectKind::Movable,
+                Pose::identity(),
+                o.shapes_at(joints),
+            )
+            .ok()?
+        }
+    };
+    w.attach(
+        id,
+        panda::TCP_LINK,
+        g.tcp_t_obj,
+        &TOUCH_LINKS,
+        HELD_COVER_M,
+        HELD_MAX_SPHERES,
+    )
+    .ok()?;
+    Some(w)
+}
+
+impl StreamEvaluator for Streams<'_> {
+    type Value = Value;
+
+    fn evaluate(&mut self, call: &StreamCall<'_, Value>) -> StreamResult<Value> {
+        if Instant::now() >= self.deadline {
+            return StreamResult::Failure;
+        }
+        let out = match call.stream {
+            "sample-grasp" => self.sample_grasp(call),
+            "sample-attach-grasp" => self.sample_attach_grasp(call),
+            "sample-pose" => self.sample_pose(call),
+            "sample-pre-attach" => self.sample_pre_attach(call),
+            "inverse-kinematics" => self.inverse_kinematics(call),
+            "pre-attach-kinematics" => self.pre_attach_kinematics(call),
+            "plan-free-motion" => self.plan_free_motion(call),
+            "plan-holding-motion" => self.plan_holding_motion(call),
+            "test-safe" => self.test_safe(call),
+            _ => None,
+        };
+        match out {
+            Some(v) => StreamResult::Success(v),
+            None => StreamResult::Failure,
+        }
+    }
+
+    fn expected_time_s(&self, stream: &str) -> f64 {
+        match stream {
+            "plan-free-motion" | "plan-holding-motion" => 1e-3,
+            "inverse-kinematics" | "pre-attach-kinematics" => 2e-4,
+            "test-safe" => 1e-4,
+            _ => 1e-5,
+        }
+    }
+}

@@ -1,0 +1,166 @@
+//! A Square plan executed open loop on the simulator (sim_robot's library, no DDS), as the
+//! teleop gate executes it: each trajectory point sent on the joint position controller once
+//! per control step, then the gripper command, then waiting for the fingers. At the human
+//! action the nut must be held by the simulated fingers at the planned pre-attach pose above
+//! the peg.
+
+use hitl_core::se3::pose_distance;
+use sim_robot::{NoiseLevel, SimConfig, Simulator};
+use tamp_planner::tamp::validate::validate_plan;
+use tamp_planner::tamp::{
+    GripperAfter, HeldObject, Observation, PlanOptions, PlanStatus, TampPlanner, Value,
+};
+use tamp_symbolic::Arg;
+
+/// The observation a gate would send: joint state, ground-truth objects in the base frame.
+fn observe(sim: &Simulator) -> Observation {
+    let js = sim.joint_state();
+    let mut arm_q = [0.0; 7];
+    arm_q.copy_from_slice(&js.position[..7]);
+    Observation {
+        arm_q,
+        finger_m: js.position[7],
+        objects: sim
+            .objects(false)
+            .into_iter()
+            .map(|o| (o.name, o.pose_in_base))
+            .collect(),
+        held: None,
+        attached: Vec::new(),
+    }
+}
+
+fn run_square(seed: u64) {
+    let mut sim = Simulator::builtin(SimConfig::default(), "square", seed, NoiseLevel::None)
+        .expect("square loads");
+    // Let the scene settle as a gate would before planning.
+    for _ in 0..5 {
+        sim.step();
+    }
+    let planner = TampPlanner::new(None).unwrap();
+    let task = planner.task("square").unwrap();
+    let obs = observe(&sim);
+    let plan = planner
+        .plan(
+            "square",
+            &obs,
+            &PlanOptions {
+                seed,
+                time_budget_s: 5.0,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(plan.status, PlanStatus::Solved, "{}", plan.message);
+    assert!(plan.used_default_constraints);
+    validate_plan(&planner, &task, &obs, &plan).expect("valid plan");
+    let names: Vec<&str> = plan.steps.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["move", "pick", "move-holding", "attach"]);
+    let sol = plan.solution.as_ref().unwrap();
+    let pre_attach = match &sol.actions[3].args[2] {
+        Arg::Value {
+            value: Value::Pose(p),
+            ..
+        } => p.pose,
+        other => panic!("pre-attach pose {other:?}"),
+    };
+    let nut = sim.world().object_index("square_nut").unwrap();
+    for step in &plan.steps {
+        if step.is_human {
+            assert!(step.replan_after);
+            assert!(step.trajectory.is_none());
+            break;
+        }
+        if let Some(t) = &step.trajectory {
+            assert_eq!(t.joint_names, hitl_core::panda::ARM_JOINTS);
+            for p in &t.points {
+                sim.command_joint_positions(&p.positions).unwrap();
+                let r = sim.step();
+                assert!(
+                    r.arm_blocked_by.is_none(),
+                    "{} blocked by {:?} at t = {:.2} s",
+                    step.name,
+                    r.arm_blocked_by,
+                    p.time_from_start_s
+                );
+            }
+        }
+        let command = match step.gripper_after {
+            GripperAfter::Unchanged => None,
+            GripperAfter::Open => Some(-1.0),
+            GripperAfter::Close => Some(1.0),
+        };
+        if let Some(c) = command {
+            sim.command_gripper(&[c]).unwrap();
+            // Wait for the fingers to stop (at most 2 s).
+            let mut last = sim.joint_state().position[7];
+            for _ in 0..40 {
+                sim.step();
+                let f = sim.joint_state().position[7];
+                if (f - last).abs() < 1e-6 {
+                    break;
+                }
+                last = f;
+            }
+        }
+        if step.name == "pick" {
+            let g = sim.world().held().expect("the fingers grasp the nut");
+            assert_eq!(g.object, nut);
+        }
+    }
+    let g = sim
+        .world()
+        .held()
+        .expect("the nut is still held at the human action");
+    assert_eq!(g.object, nut);
+    let base_inv = task.robot_base.pose().inverse();
+    let nut_in_base = base_inv * sim.world().object_pose(nut);
+    let d = pose_distance(&nut_in_base, &pre_attach);
+    assert!(
+        d.position_m < 0.005 && d.angle_rad < 0.05,
+        "nut {:.4} m / {:.3} rad from the planned pre-attach pose",
+        d.position_m,
+        d.angle_rad
+    );
+    // Above the peg, aligned within the goal's tolerance in xy, not yet attached.
+    let peg = base_inv
+        * sim
+            .world()
+            .object_pose(sim.world().object_index("square_peg").unwrap());
+    let dxy = (nut_in_base.translation.vector - peg.translation.vector)
+        .xy()
+        .norm();
+    assert!(dxy < 0.005, "nut {dxy:.4} m off the peg axis");
+    assert!(nut_in_base.translation.z > peg.translation.z + 0.1);
+    let status = sim.task_status().unwrap();
+    assert!(!status.report.success);
+    // Replanning from this state (nut held) keeps the human action next.
+    let mut obs2 = observe(&sim);
+    obs2.held = Some(HeldObject {
+        object: "square_nut".into(),
+        grasp: sim.ee_pose_in_base().inverse() * nut_in_base,
+    });
+    obs2.objects.remove("square_nut");
+    let replan = planner
+        .plan(
+            "square",
+            &obs2,
+            &PlanOptions {
+                seed,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(replan.status, PlanStatus::Solved, "{}", replan.message);
+    assert!(replan.steps.iter().any(|s| s.is_human));
+}
+
+#[test]
+fn square_plan_executes_on_the_simulator_seed_0() {
+    run_square(0);
+}
+
+#[test]
+fn square_plan_executes_on_the_simulator_seed_7() {
+    run_square(7);
+}
