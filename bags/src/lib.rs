@@ -11,11 +11,17 @@
 //!
 //! The crate has no ROS or DDS dependency. The `hitl_bags` binary is the CLI over it.
 
+pub mod cdr;
+#[cfg(feature = "node")]
+pub mod dds;
+#[cfg(feature = "node")]
+pub mod driver;
 pub mod encoder;
 pub mod metadata;
 pub mod msgdef;
 pub mod qos;
 pub mod reader;
+pub mod recorder;
 pub mod reindex;
 pub mod synthetic;
 pub mod writer;

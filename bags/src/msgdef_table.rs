@@ -11,6 +11,7 @@ const DEFINITIONS: &[(&str, &str)] = &[
     ("rosgraph_msgs/msg/Clock", include_str!("../msgdefs/rosgraph_msgs/msg/Clock.msg")),
     ("tf2_msgs/msg/TFMessage", include_str!("../msgdefs/tf2_msgs/msg/TFMessage.msg")),
     ("action_msgs/msg/GoalStatusArray", include_str!("../msgdefs/action_msgs/msg/GoalStatusArray.msg")),
+    ("hitl_tamp_msgs/msg/EpisodeEvent", include_str!("../msgdefs/hitl_tamp_msgs/msg/EpisodeEvent.msg")),
     ("hitl_tamp_msgs/msg/FleetStatus", include_str!("../msgdefs/hitl_tamp_msgs/msg/FleetStatus.msg")),
     ("hitl_tamp_msgs/msg/Literal", include_str!("../msgdefs/hitl_tamp_msgs/msg/Literal.msg")),
     ("hitl_tamp_msgs/msg/ObjectState", include_str!("../msgdefs/hitl_tamp_msgs/msg/ObjectState.msg")),

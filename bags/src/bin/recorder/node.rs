@@ -1,0 +1,303 @@
+//! `recorder`: records one robot's episodes as rosbag2 (MCAP) bags, one per episode.
+//!
+//! Runs in the robot's namespace (`-r __ns:=/robot_0`). Subscribes to `episode`, `segment`,
+//! `joint_states`, `ee_pose`, `objects/ground_truth`, `objects/estimated`, `task_state`, the
+//! commands the gate sends (`joint_position_controller/commands`,
+//! `osc_controller/delta_twist_cmds`, `gripper_controller/commands`), `camera/front/image_raw`,
+//! `camera/wrist/image_raw` and `camera/front/points` (see `bags::recorder::recorded_topics`),
+//! and writes every sample as the CDR bytes received. An `episode` START opens
+//! `<out_dir>/<task>/<robot>/<episode id>/`, END closes it; task, seed, mode, operator and
+//! outcome go to `custom_data`. Chunks reach the file at least every `flush_interval_s`, so a
+//! killed recorder loses at most that much; at start-up it reindexes the unfinished bags a
+//! killed predecessor left (parameter `reindex_unfinished`).
+//!
+//! Run with `--help` for the parameters. Everything that opens DDS in tests runs inside
+//! `scripts/netns-run`.
+
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use bags::dds::{self, RawSample};
+use bags::recorder::{
+    recorded_topics, unfinished_bags, EpisodeRecorder, QosClass, RecorderEvent, ResolvedTopic,
+    TopicSelection, EPISODE_TOPIC,
+};
+use bags::writer::now_ns;
+use bags::EncoderOptions;
+use futures::stream::{self, Stream, StreamExt};
+use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::isolation::Isolation;
+use hitl_ros::node::{create_node, init_logging};
+use hitl_ros::params::ParamDecl;
+use hitl_ros::qos;
+use ros2_client::dds::rustdds::dds::ReadError;
+use ros2_client::dds::rustdds::no_key::DeserializedCacheChange;
+
+fn spec() -> NodeSpec {
+    NodeSpec::new(
+        "recorder",
+        "Records one robot's episodes as rosbag2 (MCAP) bags, one per episode.",
+    )
+    .usage("recorder [--ros-args -r __ns:=/robot_0 -p out_dir:=DIR ...]")
+    .params([
+        ParamDecl::string("out_dir", "bags_out")
+            .describe("root of the bags: <out_dir>/<task>/<robot>/<episode id>/"),
+        ParamDecl::string("robot_name", "")
+            .describe("robot name in the bag path (default: the namespace without its leading slash)"),
+        ParamDecl::bool("record_images", true)
+            .describe("record camera/front/image_raw and camera/wrist/image_raw"),
+        ParamDecl::bool("record_points", true)
+            .describe("record camera/front/points (about 4.9 MB per 640x480 cloud)"),
+        ParamDecl::bool("record_estimated_objects", true)
+            .describe("record objects/estimated (perception's output)"),
+        ParamDecl::integer("queue_depth", 100)
+            .range_i64(1, 10_000)
+            .read_only()
+            .describe("history depth of the stream and command subscriptions (samples held while the writer is busy)"),
+        ParamDecl::double("flush_interval_s", 1.0)
+            .units("s")
+            .range_f64(0.05, 10.0)
+            .read_only()
+            .describe("longest time a message waits in memory before its chunk reaches the file (what a killed recorder can lose)"),
+        ParamDecl::integer("chunk_size_kib", 768)
+            .units("KiB")
+            .range_i64(16, 65_536)
+            .read_only()
+            .describe("MCAP chunk size at which a chunk is written out"),
+        ParamDecl::bool("reindex_unfinished", true)
+            .describe("at start-up, repair the bags of this robot under out_dir that a killed recorder left without metadata.yaml"),
+    ])
+}
+
+fn ticks_to_ns(ticks: u64) -> u64 {
+    // RTPS time: 32-bit seconds and a 32-bit binary fraction.
+    let secs = ticks >> 32;
+    let frac = ticks & 0xFFFF_FFFF;
+    secs * 1_000_000_000 + ((frac * 1_000_000_000) >> 32)
+}
+
+fn record(
+    recorder: &mut EpisodeRecorder,
+    index: usize,
+    change: DeserializedCacheChange<RawSample>,
+) -> Result<()> {
+    let log_time_ns = now_ns();
+    let publish_time_ns = change
+        .source_timestamp()
+        .map_or(log_time_ns, |t| ticks_to_ns(t.to_ticks()));
+    let RawSample(data) = change.into_value();
+    for e in recorder.handle(index, log_time_ns, publish_time_ns, &data)? {
+        log_event(&e);
+    }
+    Ok(())
+}
+
+enum Wake {
+    Sample(usize, Result<DeserializedCacheChange<RawSample>, ReadError>),
+    Tick,
+}
+
+fn log_event(e: &RecorderEvent) {
+    match e {
+        RecorderEvent::Opened { dir, episode_id } => {
+            log::info!("episode {episode_id}: recording to {}", dir.display());
+        }
+        RecorderEvent::Closed { dir, metadata } => log::info!(
+            "bag closed: {} ({} messages, {:.1} s, outcome {})",
+            dir.display(),
+            metadata.message_count,
+            metadata.duration.nanoseconds as f64 * 1e-9,
+            metadata
+                .custom_data
+                .get("outcome")
+                .map_or("-", String::as_str)
+        ),
+        RecorderEvent::Discarded { dir, episode_id } => log::warn!(
+            "episode {episode_id} ended before any data arrived (an old event?); removed {}",
+            dir.display()
+        ),
+        RecorderEvent::Ignored { reason } => log::warn!("episode event ignored: {reason}"),
+    }
+}
+
+fn run() -> Result<ExitCode> {
+    let config = match config::init(&spec())? {
+        Startup::Help(text) => {
+            print!("{text}");
+            return Ok(ExitCode::SUCCESS);
+        }
+        Startup::Run(config) => config,
+    };
+    init_logging(config.log());
+    let p = config.params().clone();
+    let out_dir = PathBuf::from(p.str("out_dir")?);
+    let robot = match p.str("robot_name")? {
+        "" => config.namespace().trim_start_matches('/').to_owned(),
+        name => name.to_owned(),
+    };
+    anyhow::ensure!(
+        !robot.is_empty(),
+        "no robot name: run in the robot's namespace (-r __ns:=/robot_0) or set robot_name"
+    );
+    let selection = TopicSelection {
+        images: p.bool("record_images")?,
+        points: p.bool("record_points")?,
+        estimated_objects: p.bool("record_estimated_objects")?,
+    };
+    let options = EncoderOptions {
+        chunk_size_bytes: u64::try_from(p.i64("chunk_size_kib")?)? * 1024,
+        flush_interval_ns: (p.f64("flush_interval_s")? * 1e9) as u64,
+        ..EncoderOptions::default()
+    };
+    let depth = p.i64("queue_depth")?;
+
+    if p.bool("reindex_unfinished")? {
+        for dir in unfinished_bags(&out_dir, &robot) {
+            match bags::reindex(&dir) {
+                Ok(r) => log::warn!(
+                    "repaired the unfinished bag {} ({} messages)",
+                    dir.display(),
+                    r.metadata.message_count
+                ),
+                Err(e) => log::error!("cannot repair the unfinished bag {}: {e}", dir.display()),
+            }
+        }
+    }
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the SIGINT/SIGTERM handler")?;
+
+    let node = create_node(&config, Isolation::FromEnv)?;
+    let subscriber = dds::create_subscriber(&node)?;
+    let stream_qos = qos::profile("reliable", "volatile", depth)?;
+    let mut readers = Vec::new();
+    let mut resolved = Vec::new();
+    for t in recorded_topics(selection) {
+        let profile = match t.qos {
+            QosClass::Sensor | QosClass::Command => stream_qos.clone(),
+            QosClass::Latched => qos::latched(),
+            QosClass::Event => qos::event(),
+        };
+        let (full, reader) =
+            dds::create_raw_reader(&node, &subscriber, t.name, t.type_name, &profile)?;
+        resolved.push(ResolvedTopic {
+            name: full,
+            type_name: t.type_name.to_owned(),
+            qos: t.qos.offered(),
+            is_episode: t.name == EPISODE_TOPIC,
+        });
+        readers.push(reader);
+    }
+    let mut recorder = EpisodeRecorder::new(&out_dir, &robot, resolved, options);
+    log::info!(
+        "{} up: robot {robot}, {} topics, bags under {}",
+        config.fully_qualified_name(),
+        readers.len(),
+        out_dir.display()
+    );
+
+    let mut wakes: Vec<Pin<Box<dyn Stream<Item = Wake> + '_>>> = readers
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            Box::pin(r.as_async_stream().map(move |s| Wake::Sample(i, s)))
+                as Pin<Box<dyn Stream<Item = Wake> + '_>>
+        })
+        .collect();
+    wakes.push(Box::pin(
+        smol::Timer::interval(Duration::from_millis(100)).map(|_| Wake::Tick),
+    ));
+    let mut wakes = stream::select_all(wakes);
+    let result: Result<()> = smol::block_on(async {
+        while let Some(wake) = wakes.next().await {
+            match wake {
+                Wake::Sample(i, Ok(change)) => {
+                    if recorder.topics()[i].is_episode {
+                        // What arrived before the event belongs before it (into the bag that
+                        // END closes, or outside the episode that START opens): take it all
+                        // from the other readers first.
+                        for (j, r) in readers.iter().enumerate() {
+                            if j == i {
+                                continue;
+                            }
+                            while let Ok(Some(c)) = r.try_take_one() {
+                                record(&mut recorder, j, c)?;
+                            }
+                        }
+                    }
+                    record(&mut recorder, i, change)?;
+                }
+                Wake::Sample(i, Err(e)) => {
+                    log::warn!("{}: read error: {e}", recorder.topics()[i].name);
+                }
+                Wake::Tick => {
+                    recorder.tick(now_ns())?;
+                    if stop.load(Ordering::SeqCst) {
+                        break;
+                    }
+                }
+            }
+        }
+        Ok(())
+    });
+    // Whatever stopped the loop, close the open bag so it is complete.
+    let closed = recorder.shutdown();
+    result?;
+    if let Some(e) = closed? {
+        log_event(&e);
+    }
+    log::info!(
+        "{} stopping ({} messages arrived outside episodes)",
+        config.fully_qualified_name(),
+        recorder.messages_outside_episodes()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The node's entry point (called by `main.rs`).
+pub fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("recorder: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn help_lists_every_parameter() {
+        let Startup::Help(text) =
+            config::init_from(&spec(), ["--help"], None, |_| unreachable!()).unwrap()
+        else {
+            panic!("--help gives help")
+        };
+        for name in [
+            "out_dir",
+            "robot_name",
+            "record_points",
+            "queue_depth",
+            "flush_interval_s",
+            "reindex_unfinished",
+        ] {
+            assert!(text.contains(name), "{name} missing from:\n{text}");
+        }
+    }
+
+    #[test]
+    fn rtps_time_converts_to_ns() {
+        assert_eq!(ticks_to_ns(3 << 32), 3_000_000_000);
+        assert_eq!(ticks_to_ns((3 << 32) | 0x8000_0000), 3_500_000_000);
+    }
+}
