@@ -1,7 +1,7 @@
 //! The fleet queue: one operator, many robots (paper Sec. 4 "Queueing System" and Appendix
 //! "Queueing System Analysis").
 //!
-//! This library has no ROS or DDS dependency; the `fleet_queue` node (later) converts messages at
+//! This library has no ROS or DDS dependency; the `fleet_queue` node (feature `node`) converts messages at
 //! its edge and calls it.
 //!
 //! - [`queue`]: the queue as a sans-I/O state machine ([`FleetQueue`]): enqueue and release, a
