@@ -51,6 +51,8 @@ pub struct ColorStats {
     pub mean_value: f32,
     /// Points that entered the chromaticity statistics (not too dark).
     pub count: usize,
+    /// Mean colour of all the points, each channel 0–1 (as the cloud stores it).
+    pub mean_rgb: [f32; 3],
 }
 
 impl ColorStats {
@@ -60,7 +62,11 @@ impl ColorStats {
         let (mut hs, mut hc, mut sat, mut val) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         let mut n = 0usize;
         let mut all = 0usize;
+        let mut rgb_sum = [0.0f64; 3];
         for c in rgb {
+            for k in 0..3 {
+                rgb_sum[k] += f64::from(c[k]);
+            }
             let hsv = rgb_to_hsv(c);
             val += f64::from(hsv[2]);
             all += 1;
@@ -86,6 +92,7 @@ impl ColorStats {
             mean_saturation: (sat / nf) as f32,
             mean_value: (val / all.max(1) as f64) as f32,
             count: n,
+            mean_rgb: rgb_sum.map(|v| (v / 255.0 / all.max(1) as f64) as f32),
         }
     }
 
@@ -115,6 +122,8 @@ mod tests {
         assert!(stats.distance_to(base) < 0.01);
         assert!(stats.distance_to([30, 60, 200]) > 0.3);
         assert!(chromaticity([3, 3, 3]).is_none());
+        let mean = ColorStats::from_colors([[255, 0, 51], [0, 0, 51]]).mean_rgb;
+        assert!((mean[0] - 0.5).abs() < 1e-6 && mean[1] == 0.0 && (mean[2] - 0.2).abs() < 1e-6);
     }
 
     #[test]

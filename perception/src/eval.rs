@@ -1,11 +1,18 @@
 //! Scoring estimates against ground truth (symmetry-aware), as the bench and the end-to-end
-//! tests do.
+//! tests do; [`evaluate_task_scene`] runs the pipeline on a task scene rendered elsewhere (the
+//! simulator) and scores every task object.
 
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use crate::model::ObjectModel;
-use crate::pipeline::{Estimate, ObjectStatus};
+use crate::pipeline::{Estimate, ObjectStatus, Pipeline};
+use crate::render::{render, DepthNoise, Intrinsics, RenderObject, RenderScene};
 use crate::scene::SceneObject;
+use crate::task::TaskModels;
+use crate::{Cloud, PerceptionError};
 
 /// The paper's L1 pose-noise level: 5 mm …
 pub const L1_TRANSLATION_M: f64 = 0.005;
@@ -78,4 +85,152 @@ pub fn false_positives(estimate: &Estimate, truth: &[SceneObject]) -> Vec<String
         .filter(|o| o.world_from_model.is_some() && !truth.iter().any(|t| t.model_id == o.model_id))
         .map(|o| o.model_id.clone())
         .collect()
+}
+
+/// A rendered task scene with its ground truth, as a simulator gives it: an organised cloud in
+/// some frame (a robot base frame), that frame's pose, the camera, and the true object poses.
+#[derive(Debug, Clone, Copy)]
+pub struct TaskScene<'a> {
+    /// The cloud, frame `world_from_cloud`.
+    pub cloud: &'a Cloud,
+    /// Pose of the cloud's frame in the world.
+    pub world_from_cloud: Isometry3<f64>,
+    /// The camera's optical frame in the world (OpenCV axes); its position is the viewpoint.
+    pub world_from_camera: Isometry3<f64>,
+    /// Vertical field of view, rad (square pixels, centred principal point).
+    pub fov_y_rad: f64,
+    /// True world poses of the task's objects (task object frames), by object name.
+    pub truth_world: &'a BTreeMap<String, Isometry3<f64>>,
+}
+
+/// How one task object was estimated in a [`TaskScene`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskObjectScore {
+    /// Object name.
+    pub name: String,
+    /// Whether it is a fixture.
+    pub fixture: bool,
+    /// Pipeline status.
+    pub status: ObjectStatus,
+    /// Visible fraction in the scene (visible pixels / unoccluded footprint pixels, from a
+    /// noise-free render of the task's models at their true poses; 0 when out of view).
+    pub visible_fraction: f64,
+    /// Counted as occluded (visible fraction below [`OCCLUDED_BELOW_VISIBLE_FRACTION`]).
+    pub occluded: bool,
+    /// Translation error, metres (with a pose only).
+    pub translation_error_m: Option<f64>,
+    /// Symmetry-aware rotation error, radians (with a pose only).
+    pub rotation_error_rad: Option<f64>,
+    /// Both errors within L1.
+    pub within_l1: bool,
+    /// ICP fitness (when fitted).
+    pub fitness: Option<f64>,
+    /// ICP inlier RMSE, metres (when fitted).
+    pub inlier_rmse_m: Option<f64>,
+    /// Confidence, 0–1.
+    pub confidence: f64,
+}
+
+/// The pipeline's estimate of a task scene and its scores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskSceneResult {
+    /// What the pipeline returned (model poses in the world frame).
+    pub estimate: Estimate,
+    /// One score per task object, in the task's order.
+    pub objects: Vec<TaskObjectScore>,
+}
+
+/// Visible fraction of each task object (in `models.objects` order) seen from the scene's
+/// camera, by a noise-free render of the table and the models at their true poses.
+pub fn visible_fractions(models: &TaskModels, scene: &TaskScene<'_>) -> Vec<f64> {
+    let objects: Vec<RenderObject> = models
+        .objects
+        .iter()
+        .map(|o| RenderObject {
+            label: o.name.clone(),
+            parts: o.model.parts.clone(),
+            pose_world: scene
+                .truth_world
+                .get(&o.name)
+                .map_or(Isometry3::translation(0.0, 0.0, -100.0), |p| {
+                    o.model_pose(p)
+                }),
+            color_rgb: o.model.color_rgb,
+        })
+        .collect();
+    let render_scene = RenderScene {
+        table_top_z_m: models.table.top_z_m,
+        table_center_xy_m: models.table.center_xy_m,
+        table_size_xy_m: models.table.size_xy_m,
+        table_thickness_m: 0.05,
+        table_color_rgb: [191, 178, 153],
+        floor_z_m: None,
+        floor_color_rgb: [0; 3],
+        objects,
+        light_direction_world: Vector3::z(),
+        ambient: 1.0,
+    };
+    let intrinsics = Intrinsics::from_fovy(scene.cloud.width, scene.cloud.height, scene.fov_y_rad);
+    let out = render(
+        &render_scene,
+        &intrinsics,
+        &scene.world_from_camera,
+        &DepthNoise::none(),
+        0,
+    );
+    (0..models.objects.len())
+        .map(|k| out.visible_fraction(k))
+        .collect()
+}
+
+/// Runs `pipeline` (built from `models.models()`, in that order) on a task scene and scores
+/// every task object against the truth (symmetry-aware, in the model frames).
+///
+/// # Errors
+/// The pipeline's errors.
+pub fn evaluate_task_scene(
+    pipeline: &Pipeline,
+    models: &TaskModels,
+    scene: &TaskScene<'_>,
+) -> Result<TaskSceneResult, PerceptionError> {
+    let estimate = pipeline.estimate_from(
+        scene.cloud,
+        &scene.world_from_cloud,
+        &scene.world_from_camera.translation.vector,
+        &models.table,
+    )?;
+    let visible = visible_fractions(models, scene);
+    let objects = models
+        .objects
+        .iter()
+        .zip(visible)
+        .map(|(o, visible_fraction)| {
+            let est = estimate.objects.iter().find(|e| e.model_id == o.name);
+            let truth = scene.truth_world.get(&o.name).map(|p| o.model_pose(p));
+            let (mut te, mut re) = (None, None);
+            if let (Some(p), Some(gt)) = (est.and_then(|e| e.world_from_model), truth) {
+                te = Some((p.translation.vector - gt.translation.vector).norm());
+                re = Some(o.model.symmetry.rotation_error_rad(
+                    p.rotation.to_rotation_matrix().matrix(),
+                    gt.rotation.to_rotation_matrix().matrix(),
+                ));
+            }
+            let fit = est.and_then(|e| e.fit);
+            TaskObjectScore {
+                name: o.name.clone(),
+                fixture: o.role == hitl_core::task::ObjectRole::Fixture,
+                status: est.map_or(ObjectStatus::Missing, |e| e.status),
+                visible_fraction,
+                occluded: visible_fraction < OCCLUDED_BELOW_VISIBLE_FRACTION,
+                translation_error_m: te,
+                rotation_error_rad: re,
+                within_l1: te.is_some_and(|v| v <= L1_TRANSLATION_M)
+                    && re.is_some_and(|v| v <= L1_ROTATION_RAD),
+                fitness: fit.map(|f| f.fitness),
+                inlier_rmse_m: fit.map(|f| f.inlier_rmse_m),
+                confidence: est.map_or(0.0, |e| e.confidence),
+            }
+        })
+        .collect();
+    Ok(TaskSceneResult { estimate, objects })
 }

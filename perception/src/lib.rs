@@ -18,6 +18,8 @@
 //! | ICP point-to-point / point-to-plane, k-d tree | [`icp::icp`] |
 //! | multi-hypothesis pose + coverage | [`pose::estimate_pose`] |
 //! | everything, with timings | [`pipeline::Pipeline`] |
+//! | models + table prior from a `hitl_core` task | [`task::task_models`] |
+//! | what the node publishes (statuses, last poses) | [`report::Reporter`] |
 //!
 //! Object models ([`model::ObjectModel`]) carry their symmetry rotations; errors to ground
 //! truth are symmetry-aware ([`model::Symmetry::rotation_error_rad`]).
@@ -39,8 +41,10 @@ pub mod plane;
 pub mod ply;
 pub mod pose;
 pub mod render;
+pub mod report;
 pub mod scene;
 pub mod synth;
+pub mod task;
 pub mod util;
 pub mod voxel;
 pub mod workspace;

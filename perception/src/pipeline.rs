@@ -286,11 +286,36 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
+        self.estimate_pointcloud2_from(
+            layout,
+            data,
+            world_from_camera,
+            &world_from_camera.translation.vector,
+            table,
+        )
+    }
+
+    /// Runs the pipeline on a PointCloud2-style buffer whose points are in any frame (e.g. a
+    /// robot base frame, as a simulator or a driver with TF applied publishes them):
+    /// `world_from_cloud` maps them to the world frame of the table prior, and
+    /// `viewpoint_world_m` is where the sensor was, in the world frame (the pose stage needs
+    /// it to know which surfaces face the camera).
+    ///
+    /// # Errors
+    /// As [`Pipeline::estimate_pointcloud2`].
+    pub fn estimate_pointcloud2_from(
+        &self,
+        layout: &CloudLayout,
+        data: &[u8],
+        world_from_cloud: &Isometry3<f64>,
+        viewpoint_world_m: &Vector3<f64>,
+        table: &TablePrior,
+    ) -> Result<Estimate, PerceptionError> {
         let start = Stamp::now();
         let world =
-            crop_pointcloud2_to_world(layout, data, world_from_camera, &self.workspace(table))?;
+            crop_pointcloud2_to_world(layout, data, world_from_cloud, &self.workspace(table))?;
         let input = layout.width as usize * layout.height as usize;
-        self.estimate_world(world, input, world_from_camera, table, start)
+        self.estimate_world(world, input, viewpoint_world_m, table, start)
     }
 
     /// Estimates every model's pose from a camera-frame cloud.
@@ -304,16 +329,37 @@ impl Pipeline {
         world_from_camera: &Isometry3<f64>,
         table: &TablePrior,
     ) -> Result<Estimate, PerceptionError> {
+        self.estimate_from(
+            cloud,
+            world_from_camera,
+            &world_from_camera.translation.vector,
+            table,
+        )
+    }
+
+    /// Estimates every model's pose from a cloud in any frame: `world_from_cloud` maps it to
+    /// the world frame, `viewpoint_world_m` is the sensor's position in the world frame (see
+    /// [`Pipeline::estimate_pointcloud2_from`]).
+    ///
+    /// # Errors
+    /// As [`Pipeline::estimate`].
+    pub fn estimate_from(
+        &self,
+        cloud: &Cloud,
+        world_from_cloud: &Isometry3<f64>,
+        viewpoint_world_m: &Vector3<f64>,
+        table: &TablePrior,
+    ) -> Result<Estimate, PerceptionError> {
         let start = Stamp::now();
-        let world = crop_to_world(cloud, world_from_camera, &self.workspace(table))?;
-        self.estimate_world(world, cloud.len(), world_from_camera, table, start)
+        let world = crop_to_world(cloud, world_from_cloud, &self.workspace(table))?;
+        self.estimate_world(world, cloud.len(), viewpoint_world_m, table, start)
     }
 
     fn estimate_world(
         &self,
         world: Cloud,
         input_points: usize,
-        world_from_camera: &Isometry3<f64>,
+        camera: &Vector3<f64>,
         table: &TablePrior,
         start: Stamp,
     ) -> Result<Estimate, PerceptionError> {
@@ -418,7 +464,6 @@ impl Pipeline {
         // cluster are dropped (e.g. the round peg's model on the square peg's cluster); fine
         // ICP on the rest; the cost combines colour and fit; Hungarian picks the pairs.
         let t = Stamp::now();
-        let camera = world_from_camera.translation.vector;
         let inlier_d = p.pose.fine.inlier_distance_m;
         let coarse: Vec<Option<CoarseFit>> = gated
             .iter()
@@ -427,7 +472,7 @@ impl Pipeline {
                     &cluster_pts[ci],
                     &self.models[mi],
                     &plane.plane,
-                    &camera,
+                    camera,
                     &p.pose,
                 )
                 .ok()
@@ -451,7 +496,7 @@ impl Pipeline {
                 &self.models[mi],
                 c,
                 &plane.plane,
-                &camera,
+                camera,
                 &p.pose,
             )
             .ok();

@@ -78,6 +78,13 @@ pub struct PoseParams {
     /// Yaw hypotheses over a full turn (fewer for models with symmetry about z: a cube needs
     /// only a quarter turn, a cylinder one).
     pub yaw_hypotheses: usize,
+    /// Yaw hypotheses over a full turn for models whose horizontal radius exceeds
+    /// `large_model_radius_m`: the same yaw step moves a large model's far end further, out of
+    /// the coarse ICP's reach (the coffee machine, radius 0.12 m, locks onto its half-turn
+    /// from 4 hypotheses).
+    pub yaw_hypotheses_large: usize,
+    /// See `yaw_hypotheses_large`, metres.
+    pub large_model_radius_m: f64,
     /// ICP run on every hypothesis (few iterations, few points).
     pub coarse: IcpParams,
     /// ICP run on the best hypotheses (all points, to convergence).
@@ -110,6 +117,8 @@ impl Default for PoseParams {
         Self {
             upright: true,
             yaw_hypotheses: 4,
+            yaw_hypotheses_large: 8,
+            large_model_radius_m: 0.09,
             coarse: IcpParams {
                 method: IcpMethod::PointToPlane,
                 max_iterations: 12,
@@ -191,9 +200,14 @@ pub fn initial_hypotheses(
     let fold = model.model.symmetry.z_fold();
     // At least two hypotheses per symmetry period (a square footprint's principal axis is
     // arbitrary), one for a spin-symmetric model.
+    let per_turn = if model.radius_xy_m > params.large_model_radius_m {
+        params.yaw_hypotheses_large
+    } else {
+        params.yaw_hypotheses
+    };
     let k = match fold {
         None => 1,
-        Some(f) => params.yaw_hypotheses.div_ceil(f).max(2),
+        Some(f) => per_turn.div_ceil(f).max(2),
     };
     let period = TAU / fold.unwrap_or(1) as f64;
     let mut out = Vec::new();
