@@ -142,7 +142,12 @@ fn main() {
                 None,
                 FULL_TELEOP_MAX_STEPS,
             ) {
-                Ok(r) => full.push(r),
+                Ok(r) => {
+                    if !r.success {
+                        println!("  full_teleop seed {seed} failed: {r:?}");
+                    }
+                    full.push(r)
+                }
                 Err(e) => println!("  full_teleop seed {seed}: error {e}"),
             }
         }
@@ -176,7 +181,12 @@ fn main() {
                     Some((&o, &t)),
                     ATTACH_MAX_STEPS,
                 ) {
-                    Ok(r) => res.push(r),
+                    Ok(r) => {
+                        if !r.success {
+                            println!("  attach {o} on {t} seed {seed} failed: {r:?}");
+                        }
+                        res.push(r)
+                    }
                     Err(e) => println!("  attach seed {seed}: error {e}"),
                 }
             }

@@ -28,14 +28,14 @@ pub mod trial;
 
 use hitl_core::se3::Pose;
 use hitl_core::task::TaskDef;
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use rand::{rngs::ChaCha8Rng, RngExt, SeedableRng};
 
 pub use model::{HumanModel, ModelError};
 pub use skills::SUPPORTED_TASKS;
 
 use model::{normal, GoalDistance, Hand};
-use skills::{yaw_of, GraspSpec, PlaceSpec, TaskSkills};
+use skills::{hand_turn, GraspSpec, PlaceSpec, TaskSkills};
 
 /// Errors of the scripted operator.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -304,6 +304,11 @@ impl ScriptedOperator {
     }
 
     fn enter(&mut self, phase: Phase, now_s: f64) {
+        log::debug!(
+            "operator: {:?} -> {phase:?} at {now_s:.2} s ({:?})",
+            self.phase,
+            self.current
+        );
         self.phase = phase;
         self.phase_since_s = now_s;
         self.best_m = f64::INFINITY;
@@ -455,7 +460,8 @@ impl ScriptedOperator {
     fn grasp_goal(&self, obs: &Observation, above_m: f64) -> Option<Pose> {
         let g = self.grasp_spec()?;
         let o = self.current_object(obs)?;
-        let mut tcp = g.tcp(&o, yaw_of(&obs.ee_pose), self.aim, self.aim_yaw);
+        let variant = self.pick_tries.saturating_sub(1);
+        let mut tcp = g.tcp(&o, &obs.ee_pose, self.aim, self.aim_yaw, variant);
         tcp.translation.z += above_m;
         Some(tcp)
     }
@@ -478,9 +484,20 @@ impl ScriptedOperator {
         goal: &Pose,
         dt_s: f64,
     ) -> (GoalDistance, bool, [f64; 6]) {
-        let (twist, d) = self
+        // A large turn goes the way that keeps the last joint in range (not necessarily the
+        // shorter way), through a goal at most 1 rad ahead.
+        let turn = hand_turn(goal) - hand_turn(&obs.ee_pose);
+        let mut via = *goal;
+        if turn.abs() > 1.0 {
+            via.rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.signum())
+                * obs.ee_pose.rotation;
+        }
+        let (twist, mut d) = self
             .hand
-            .drive(&self.model, &obs.ee_pose, goal, dt_s, &mut self.rng);
+            .drive(&self.model, &obs.ee_pose, &via, dt_s, &mut self.rng);
+        if turn.abs() > 1.0 {
+            d.angle_rad = turn.abs();
+        }
         let metric = d.position_m + 0.05 * d.angle_rad;
         if metric < self.best_m - 0.001 {
             self.best_m = metric;

@@ -14,9 +14,32 @@ use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 use super::OperatorError;
 
-/// Hand yaws beyond this (from the hand's yaw at the ready pose) are avoided: the last joint
-/// has about ±2.1 rad of travel left around it.
-const MAX_HAND_YAW_RAD: f64 = 2.2;
+/// The hand's yaw relative to the arm's heading ([`hand_turn`]) is kept in this range: the
+/// last joint (±2.9 rad, π/4 at the ready pose) leaves about −2.1 … +3.7 rad, less a margin.
+const HAND_TURN_RANGE_RAD: (f64, f64) = (-1.9, 3.4);
+/// Where the hand-turn angle wraps: beyond the last joint's reach on the negative side.
+const HAND_TURN_CUT_RAD: f64 = -2.5;
+
+/// The hand's yaw relative to the arm's heading (the direction of the TCP from the base axis,
+/// which the first joint sets), in [−2.5, −2.5 + 2π): a continuous measure of how far the last
+/// joint is turned, so that turning from one value to another never crosses the joint's limit.
+pub(crate) fn hand_turn(tcp: &Pose) -> f64 {
+    let heading = tcp.translation.y.atan2(tcp.translation.x);
+    let mut u = wrap(yaw_of(tcp) - heading);
+    if u < HAND_TURN_CUT_RAD {
+        u += TAU;
+    }
+    u
+}
+
+/// Cost of a hand turn outside the comfortable range.
+fn turn_penalty(u: f64) -> f64 {
+    if u < HAND_TURN_RANGE_RAD.0 || u > HAND_TURN_RANGE_RAD.1 {
+        10.0
+    } else {
+        0.0
+    }
+}
 
 /// Where to grasp an object.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -191,31 +214,33 @@ fn candidates(base: f64, symmetry: f64) -> impl Iterator<Item = f64> {
 }
 
 impl GraspSpec {
-    /// The TCP pose grasping an object at `object` (base frame), with the hand's yaw the
-    /// symmetric choice nearest `hand_yaw_now`, offset by `aim` (base frame) and `aim_yaw`.
-    pub fn tcp(&self, object: &Pose, hand_yaw_now: f64, aim: Vector3<f64>, aim_yaw: f64) -> Pose {
-        let p = object * nalgebra::Point3::from(self.point_in_object);
+    /// The TCP pose grasping an object at `object` (base frame), offset by `aim` (base frame)
+    /// and `aim_yaw`. Among the symmetric hand yaws the one that turns the hand least from
+    /// `tcp_now` (within the last joint's range) is taken; `variant` > 0 asks for another way
+    /// (after a failed grasp): on odd variants the grasp point moves 6 mm along the fumble
+    /// direction (towards the end of the nut's handle).
+    pub fn tcp(
+        &self,
+        object: &Pose,
+        tcp_now: &Pose,
+        aim: Vector3<f64>,
+        aim_yaw: f64,
+        variant: u32,
+    ) -> Pose {
+        const SHIFTS_M: [f64; 2] = [0.0, 0.006];
+        let shift = SHIFTS_M[variant as usize % SHIFTS_M.len()];
+        let point = self.point_in_object + self.fumble_direction_in_object * shift;
+        let p = object * nalgebra::Point3::from(point);
+        let at = p.coords + Vector3::new(0.0, 0.0, self.tcp_above_m) + aim;
+        let u_now = hand_turn(tcp_now);
+        let cost = |yaw: f64| {
+            let u = hand_turn(&top_down(at, yaw));
+            (u - u_now).abs() + turn_penalty(u)
+        };
         let yaw = candidates(yaw_of(object), self.yaw_symmetry_rad)
-            .min_by(|a, b| {
-                let ca = wrap(a - hand_yaw_now).abs()
-                    + if a.abs() > MAX_HAND_YAW_RAD {
-                        10.0
-                    } else {
-                        0.0
-                    };
-                let cb = wrap(b - hand_yaw_now).abs()
-                    + if b.abs() > MAX_HAND_YAW_RAD {
-                        10.0
-                    } else {
-                        0.0
-                    };
-                ca.total_cmp(&cb)
-            })
-            .unwrap_or(hand_yaw_now);
-        top_down(
-            p.coords + Vector3::new(0.0, 0.0, self.tcp_above_m) + aim,
-            yaw + aim_yaw,
-        )
+            .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+            .unwrap_or_else(|| yaw_of(tcp_now));
+        top_down(at, yaw + aim_yaw)
     }
 }
 
@@ -240,18 +265,13 @@ impl PlaceSpec {
                 * object.rotation;
             Pose::from_parts(Translation3::from(p), rot)
         };
+        let u_now = hand_turn(&(object * object_to_tcp));
         let cost = |yaw: f64| {
             let goal = at(yaw);
             let tcp = goal * object_to_tcp;
-            let turn = wrap(yaw - yaw_now).abs();
+            let u = hand_turn(&tcp);
             let beyond = tcp.translation.x - goal.translation.x > 0.03;
-            let hand_yaw = yaw_of(&tcp);
-            turn + if beyond { 3.0 } else { 0.0 }
-                + if hand_yaw.abs() > MAX_HAND_YAW_RAD {
-                    10.0
-                } else {
-                    0.0
-                }
+            (u - u_now).abs() + if beyond { 3.0 } else { 0.0 } + turn_penalty(u)
         };
         let yaw = candidates(yaw_of(target), self.yaw_symmetry_rad)
             .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
@@ -288,7 +308,13 @@ mod tests {
                 Translation3::new(0.5, 0.2, 0.01),
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), nut_yaw),
             );
-            let tcp = grasp.tcp(&nut, 0.0, Vector3::zeros(), 0.0);
+            let tcp = grasp.tcp(
+                &nut,
+                &top_down(Vector3::new(0.5, 0.0, 0.3), 0.0),
+                Vector3::zeros(),
+                0.0,
+                0,
+            );
             let rel = nut.inverse() * tcp;
             let goal = place.object_goal(&nut, &rel, &peg, 0.13, Vector3::zeros(), 0.0);
             let tcp_goal = goal * rel;

@@ -11,7 +11,7 @@ use hitl_core::{IkParams, IkSolver};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{rngs::ChaCha8Rng, RngExt, SeedableRng};
 
-use super::skills::{yaw_of, TaskSkills};
+use super::skills::{hand_turn, yaw_of, TaskSkills};
 use super::{NeededAction, Observation, OperatorError, ScriptedOperator};
 use crate::{SimError, Simulator, Strictness};
 
@@ -209,8 +209,8 @@ pub fn pre_contact(
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
         );
         obj.translation.vector += Vector3::new(r * angle.cos(), r * angle.sin(), p.clear_dz_m);
-        let tcp = g.tcp(&obj, 0.0, Vector3::zeros(), 0.0);
-        let cost = tcp.translation.x + 0.01 * yaw_of(&tcp).abs();
+        let tcp = g.tcp(&obj, &sim.ee_pose_in_base(), Vector3::zeros(), 0.0, 0);
+        let cost = tcp.translation.x + 0.01 * hand_turn(&tcp).abs();
         if best.as_ref().is_none_or(|b| cost < b.0) {
             best = Some((cost, obj, tcp));
         }
