@@ -101,6 +101,38 @@ impl Writers {
         Ok(())
     }
 
+    /// Sends `data` once on `topic` without counting it, for [`Self::warm_up`].
+    fn send_uncounted(&self, topic: &str, data: Vec<u8>) -> Result<(), DriverError> {
+        let w = self.writers.get(topic).ok_or_else(|| DriverError::Write {
+            topic: topic.to_owned(),
+            reason: "no writer for this topic".into(),
+        })?;
+        w.write(RawSample(data), None)
+            .map_err(|e| DriverError::Write {
+                topic: topic.to_owned(),
+                reason: e.to_string(),
+            })
+    }
+
+    /// Makes sure the subscribers have matched these writers on their side too: a writer sees
+    /// its match first, and a volatile reader drops what arrives before it has matched the
+    /// writer. One uncounted sample per topic (`samples`), acknowledged by every subscriber,
+    /// proves the match; the recorder records these outside any episode.
+    pub fn warm_up(
+        &self,
+        samples: &[(String, Vec<u8>)],
+        timeout: Duration,
+    ) -> Result<(), DriverError> {
+        for (topic, data) in samples {
+            self.send_uncounted(topic, data.clone())?;
+        }
+        if self.wait_acknowledged(timeout) {
+            Ok(())
+        } else {
+            Err(DriverError::NotMatched("(not acknowledged)".into()))
+        }
+    }
+
     /// Publishes one serialized message on `topic`.
     pub fn publish(&mut self, topic: &str, data: Vec<u8>) -> Result<(), DriverError> {
         let w = self.writers.get(topic).ok_or_else(|| DriverError::Write {
@@ -159,12 +191,15 @@ pub fn episode_event(kind: u8, episode_id: &str, robot: &str, outcome: u8) -> Ep
 }
 
 /// What [`demo_episode`] sent.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug)]
 pub struct DemoReport {
     /// The episode id.
     pub episode_id: String,
     /// Every message sent, by fully qualified topic, in order (the episode events included).
     pub messages: BTreeMap<String, Vec<Vec<u8>>>,
+    /// The writers, kept alive with the report: a reader may not yet have taken what a writer
+    /// wrote when the writer leaves, so keep the report until the recorder is done.
+    pub writers: Writers,
 }
 
 /// The demo's topics in namespace `ns` with their types and the QoS their publishers use.
@@ -202,13 +237,14 @@ pub fn demo_topics(ns: &str) -> Vec<(String, &'static str, QosProfile)> {
 
 /// Publishes a short episode in namespace `ns`: START, a HUMAN segment's START and END around
 /// `n` joint states, poses, object arrays, task states, gripper commands and images and one
-/// small point cloud, then END (outcome SUCCESS). Waits for the recorder to match and
-/// acknowledge before END, so every message belongs to the episode.
+/// small point cloud, then END (outcome SUCCESS) when `finish`. Waits for the recorder to
+/// match and acknowledge before END, so every message belongs to the episode.
 pub fn demo_episode(
     node: &RosNode,
     ns: &str,
     episode_id: &str,
     n: u64,
+    finish: bool,
     timeout: Duration,
 ) -> Result<DemoReport, DriverError> {
     let topics = demo_topics(ns);
@@ -216,6 +252,20 @@ pub fn demo_episode(
     let robot = ns.trim_matches('/').to_owned();
     let mut w = Writers::new(node, &topics)?;
     w.wait_matched(timeout)?;
+    let warm: Vec<(String, Vec<u8>)> = vec![
+        (name(1), cdr::encode(&Segment::default())?),
+        (name(2), synthetic::joint_state(now_ns(), 0)),
+        (name(3), cdr::encode(&PoseStamped::default())?),
+        (name(4), cdr::encode(&ObjectStateArray::default())?),
+        (name(5), cdr::encode(&TaskState::default())?),
+        (
+            name(6),
+            synthetic::CdrWriter::new().len(0).u32(0).f64s(&[]).finish(),
+        ),
+        (name(7), synthetic::image(now_ns(), 0, 84, 84)),
+        (name(8), synthetic::point_cloud(now_ns(), 0, 8, 8)),
+    ];
+    w.warm_up(&warm, timeout)?;
     let mut messages: BTreeMap<String, Vec<Vec<u8>>> = BTreeMap::new();
     let mut send = |w: &mut Writers, topic: String, data: Vec<u8>| {
         messages
@@ -286,6 +336,13 @@ pub fn demo_episode(
     send(&mut w, name(8), synthetic::point_cloud(now_ns(), 0, 64, 48))?;
     send(&mut w, name(1), cdr::encode(&segment(Segment::END))?)?;
     w.wait_acknowledged(timeout);
+    if !finish {
+        return Ok(DemoReport {
+            episode_id: episode_id.to_owned(),
+            messages,
+            writers: w,
+        });
+    }
     send(
         &mut w,
         name(0),
@@ -295,6 +352,7 @@ pub fn demo_episode(
     Ok(DemoReport {
         episode_id: episode_id.to_owned(),
         messages,
+        writers: w,
     })
 }
 
@@ -344,6 +402,11 @@ pub fn fleet_load(
             (n, k, data)
         })
         .collect();
+    let warm: Vec<(String, Vec<u8>)> = payloads
+        .iter()
+        .map(|(n, _, d)| (n.clone(), d.clone()))
+        .collect();
+    w.warm_up(&warm, timeout)?;
     for r in 0..mix.robots {
         let e = episode_event(
             EpisodeEvent::START,

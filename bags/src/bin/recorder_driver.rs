@@ -43,6 +43,9 @@ enum Cmd {
         /// Longest wait for matching and acknowledgements, s.
         #[arg(long, default_value_t = 20.0)]
         timeout_s: f64,
+        /// Stay until this bag directory has its metadata.yaml (the recorder closed it).
+        #[arg(long)]
+        wait_bag: Option<PathBuf>,
     },
     /// Start recorders and measure them under the sustained fleet load.
     Bench {
@@ -75,9 +78,18 @@ fn driver_node() -> Result<hitl_ros::node::RosNode> {
     Ok(hitl_ros::testing::create_isolated_node(&config)?)
 }
 
-fn demo(ns: &str, episode_id: &str, messages: u64, timeout: Duration) -> Result<()> {
+fn demo(
+    ns: &str,
+    episode_id: &str,
+    messages: u64,
+    timeout: Duration,
+    wait_bag: Option<&Path>,
+) -> Result<()> {
     let node = driver_node()?;
-    let report = bags::driver::demo_episode(&node, ns, episode_id, messages, timeout)?;
+    let report = bags::driver::demo_episode(&node, ns, episode_id, messages, true, timeout)?;
+    if let Some(dir) = wait_bag {
+        wait_for_file(&dir.join("metadata.yaml"), Instant::now() + timeout)?;
+    }
     let sent: BTreeMap<&String, usize> =
         report.messages.iter().map(|(k, v)| (k, v.len())).collect();
     println!("{}", json!({"episode_id": report.episode_id, "sent": sent}));
@@ -210,11 +222,13 @@ fn main() -> ExitCode {
             episode_id,
             messages,
             timeout_s,
+            wait_bag,
         } => demo(
             &ns,
             &episode_id,
             messages,
             Duration::from_secs_f64(timeout_s),
+            wait_bag.as_deref(),
         ),
         Cmd::Bench {
             recorder,

@@ -81,18 +81,85 @@ fn ticks_to_ns(ticks: u64) -> u64 {
     secs * 1_000_000_000 + ((frac * 1_000_000_000) >> 32)
 }
 
-fn record(
-    recorder: &mut EpisodeRecorder,
-    index: usize,
-    change: DeserializedCacheChange<RawSample>,
-) -> Result<()> {
-    let log_time_ns = now_ns();
-    let publish_time_ns = change
-        .source_timestamp()
-        .map_or(log_time_ns, |t| ticks_to_ns(t.to_ticks()));
-    let RawSample(data) = change.into_value();
-    for e in recorder.handle(index, log_time_ns, publish_time_ns, &data)? {
+/// A received sample with its receive (log) and source (publish) times.
+struct Timed {
+    log_time_ns: u64,
+    /// The writer's source timestamp; rustdds gives none for some samples (those it received
+    /// in fragments).
+    source_time_ns: Option<u64>,
+    data: Vec<u8>,
+}
+
+impl Timed {
+    fn new(change: DeserializedCacheChange<RawSample>) -> Self {
+        let log_time_ns = now_ns();
+        let source_time_ns = change.source_timestamp().map(|t| ticks_to_ns(t.to_ticks()));
+        let RawSample(data) = change.into_value();
+        Self {
+            log_time_ns,
+            source_time_ns,
+            data,
+        }
+    }
+
+    /// The publish time written to the bag (the receive time when the source gave none).
+    fn publish_time_ns(&self) -> u64 {
+        self.source_time_ns.unwrap_or(self.log_time_ns)
+    }
+}
+
+fn record(recorder: &mut EpisodeRecorder, index: usize, s: Timed) -> Result<()> {
+    for e in recorder.handle(index, s.log_time_ns, s.publish_time_ns(), &s.data)? {
         log_event(&e);
+    }
+    Ok(())
+}
+
+/// Handles an episode event: what the other readers hold (and `extra`, a sample already taken)
+/// was published before or after it; it is all taken now, so that what was published before END
+/// goes into the bag END closes and what was published after START into the bag START opens,
+/// whatever order the readers are polled in.
+fn on_episode_event(
+    recorder: &mut EpisodeRecorder,
+    readers: &[dds::RawReader],
+    index: usize,
+    event: Timed,
+    extra: Option<(usize, Timed)>,
+) -> Result<()> {
+    let mut before = Vec::new();
+    let mut after = Vec::new();
+    // Samples without a source time were already waiting when the event was handled: they
+    // go into the episode (after a START, before an END).
+    let is_start = recorder.recording().is_none();
+    let event_ns = event.publish_time_ns();
+    let mut split = |j: usize, c: Timed| {
+        let before_event = match c.source_time_ns {
+            Some(t) => t <= event_ns,
+            None => !is_start,
+        };
+        if before_event {
+            before.push((j, c));
+        } else {
+            after.push((j, c));
+        }
+    };
+    if let Some((j, c)) = extra {
+        split(j, c);
+    }
+    for (j, r) in readers.iter().enumerate() {
+        if j == index {
+            continue;
+        }
+        while let Ok(Some(c)) = r.try_take_one() {
+            split(j, Timed::new(c));
+        }
+    }
+    for (j, c) in before {
+        record(recorder, j, c)?;
+    }
+    record(recorder, index, event)?;
+    for (j, c) in after {
+        record(recorder, j, c)?;
     }
     Ok(())
 }
@@ -195,6 +262,10 @@ fn run() -> Result<ExitCode> {
         });
         readers.push(reader);
     }
+    let episode_index = resolved
+        .iter()
+        .position(|t| t.is_episode)
+        .context("the episode topic is always recorded")?;
     let mut recorder = EpisodeRecorder::new(&out_dir, &robot, resolved, options);
     log::info!(
         "{} up: robot {robot}, {} topics, bags under {}",
@@ -219,20 +290,27 @@ fn run() -> Result<ExitCode> {
         while let Some(wake) = wakes.next().await {
             match wake {
                 Wake::Sample(i, Ok(change)) => {
-                    if recorder.topics()[i].is_episode {
-                        // What arrived before the event belongs before it (into the bag that
-                        // END closes, or outside the episode that START opens): take it all
-                        // from the other readers first.
-                        for (j, r) in readers.iter().enumerate() {
-                            if j == i {
-                                continue;
-                            }
-                            while let Ok(Some(c)) = r.try_take_one() {
-                                record(&mut recorder, j, c)?;
-                            }
-                        }
+                    let sample = Timed::new(change);
+                    if i == episode_index {
+                        on_episode_event(&mut recorder, &readers, i, sample, None)?;
+                        continue;
                     }
-                    record(&mut recorder, i, change)?;
+                    // Episode events waiting in their reader come first, so a START already
+                    // received opens the bag this sample belongs to.
+                    let mut pending = Some((i, sample));
+                    while let Ok(Some(c)) = readers[episode_index].try_take_one() {
+                        let event = Timed::new(c);
+                        on_episode_event(
+                            &mut recorder,
+                            &readers,
+                            episode_index,
+                            event,
+                            pending.take(),
+                        )?;
+                    }
+                    if let Some((i, sample)) = pending {
+                        record(&mut recorder, i, sample)?;
+                    }
                 }
                 Wake::Sample(i, Err(e)) => {
                     log::warn!("{}: read error: {e}", recorder.topics()[i].name);
