@@ -260,3 +260,66 @@ def test_sigkilled_writer_reindexed_reads_in_rosbags(bins: Path, tmp_path: Path)
     assert sum(deserialized.values()) >= must_have
     doc = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
     assert doc['rosbag2_bagfile_information']['custom_data'] == {'task': 'square'}
+
+
+def project_typestore():
+    """ROS 2 Jazzy's types plus this project's hitl_tamp_msgs messages."""
+    from rosbags.typesys import get_types_from_msg
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for path in sorted((ROOT / 'hitl_tamp_msgs' / 'msg').glob('*.msg')):
+        store.register(get_types_from_msg(path.read_text(), f'hitl_tamp_msgs/msg/{path.stem}'))
+    return store
+
+
+@pytest.mark.skipif(
+    os.environ.get('HITL_NETNS') != '1',
+    reason='opens DDS participants: run inside scripts/netns-run (as scripts/test-all does)',
+)
+def test_recorded_episode_reads_in_rosbags(bins: Path, tmp_path: Path) -> None:
+    """A recorder node records an episode a DDS peer publishes; rosbags reads every message."""
+    out = tmp_path / 'out'
+    recorder = subprocess.Popen(
+        [str(bins / 'recorder'), '--ros-args', '-r', '__ns:=/robot_3', '-p', f'out_dir:={out}'],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, 'HITL_REQUIRE_ISOLATION': '1'},
+    )
+    bag = out / 'square' / 'robot_3' / 'robot_3-0005'
+    try:
+        demo = run(
+            bins, 'recorder_driver', 'demo', '--ns', '/robot_3', '--episode-id', 'robot_3/0005',
+            '--messages', '15', '--wait-bag', str(bag),
+        )
+        assert demo.returncode == 0, demo.stderr
+        sent = json.loads(demo.stdout.strip().splitlines()[-1])['sent']
+    finally:
+        recorder.terminate()
+        _, err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, err
+    store = project_typestore()
+    deserialized: dict[str, int] = {}
+    with AnyReader([bag], default_typestore=store) as reader:
+        listed = {c.topic: c.msgcount for c in reader.connections}
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            deserialized[conn.topic] = deserialized.get(conn.topic, 0) + 1
+            if conn.topic == '/robot_3/joint_states':
+                assert msg.name[0] == 'panda_joint1'
+            if conn.topic == '/robot_3/episode':
+                assert msg.task == 'square' and msg.episode_id == 'robot_3/0005'
+    # Every recorded topic is listed (those with no publisher too), and counts match what was
+    # sent and what deserialized.
+    assert {t for t, n in listed.items() if n > 0} == set(sent)
+    assert {t: n for t, n in listed.items() if n > 0} == sent
+    assert deserialized == sent
+    assert '/robot_3/camera/wrist/image_raw' in listed
+    doc = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
+    custom = doc['rosbag2_bagfile_information']['custom_data']
+    assert custom['task'] == 'square'
+    assert custom['seed'] == '42'
+    assert custom['mode'] == 'HUMAN'
+    assert custom['operator'] == 'scripted'
+    assert custom['outcome'] == 'SUCCESS'
+    assert custom['robot'] == 'robot_3'
