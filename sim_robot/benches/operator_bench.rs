@@ -106,7 +106,9 @@ fn main() {
         }
     }
     if tasks.is_empty() {
-        tasks = ["square", "stack_three"].map(String::from).to_vec();
+        tasks = ["square", "stack_three", "coffee"]
+            .map(String::from)
+            .to_vec();
     }
     let model = HumanModel::default();
     println!("scripted operator, default human model: {model:?}");

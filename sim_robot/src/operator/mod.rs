@@ -134,6 +134,8 @@ pub enum Phase {
     Release,
     /// Moving the hand away.
     Retreat,
+    /// Closing a lid with the fingers.
+    Push,
     /// Watching whether the goal holds.
     Check,
     /// The segment is done.
@@ -194,6 +196,9 @@ pub struct ScriptedOperator {
     /// Tries at the current goal's pick and place (a fumble can only be a first try).
     pick_tries: u32,
     place_tries: u32,
+    /// The lid push: the next waypoint, and the hand's yaw.
+    push_index: usize,
+    push_yaw: f64,
 }
 
 /// How much a grasped object may move relative to the hand before the human thinks it fell, m.
@@ -240,6 +245,8 @@ impl ScriptedOperator {
             stats: OperatorStats::default(),
             pick_tries: 0,
             place_tries: 0,
+            push_index: 0,
+            push_yaw: 0.0,
         })
     }
 
@@ -331,7 +338,15 @@ impl ScriptedOperator {
         obs.objects.get(o).copied()
     }
 
+    /// The place's anchor on the current target (where the object goes over).
     fn current_target(&self, obs: &Observation) -> Option<Pose> {
+        let (_, t) = self.current.as_ref()?;
+        let target = obs.objects.get(t)?;
+        Some(self.place_spec()?.anchor(target))
+    }
+
+    /// The current target's own frame.
+    fn current_target_frame(&self, obs: &Observation) -> Option<Pose> {
         let (_, t) = self.current.as_ref()?;
         obs.objects.get(t).copied()
     }
@@ -343,17 +358,20 @@ impl ScriptedOperator {
 
     /// Draws the aim error of a new attempt at a precise step; `fumble_offset` is the
     /// misalignment of a fumble along a random horizontal direction (`None`) or a given one.
-    /// Only a first try (`first`) can be a fumble: after a failure the human takes care.
+    /// Only a first try (`tries` = 0) can be a fumble, and each retry halves the aim error:
+    /// after a failure the human takes more care.
     fn new_attempt(
         &mut self,
-        first: bool,
+        tries: u32,
         fumble_offset_m: f64,
         fumble_direction: Option<Vector3<f64>>,
     ) {
         self.stats.attempts += 1;
-        let sd = self.model.aim_error_m;
+        let first = tries == 0;
+        let care = 0.5f64.powi(i32::try_from(tries.min(10)).unwrap_or(10));
+        let sd = self.model.aim_error_m * care;
         self.aim = Vector3::new(sd * normal(&mut self.rng), sd * normal(&mut self.rng), 0.0);
-        self.aim_yaw = self.model.aim_error_rad * normal(&mut self.rng);
+        self.aim_yaw = self.model.aim_error_rad * care * normal(&mut self.rng);
         let draw: f64 = self.rng.random_range(0.0..1.0);
         if first && draw < self.model.fumble_probability {
             self.stats.fumbles += 1;
@@ -423,11 +441,53 @@ impl ScriptedOperator {
                 }
             }
         }
+        let has_lid = self
+            .place_spec()
+            .is_some_and(|p| !p.lid_push_path_in_target.is_empty());
         if self.grasp.is_some() {
             self.start_hover(obs);
+        } else if has_lid && self.object_placed(obs) {
+            self.start_push(obs);
         } else {
             self.start_pick(obs);
         }
+    }
+
+    /// Whether the current object sits in its place (over its anchor, low enough).
+    fn object_placed(&self, obs: &Observation) -> bool {
+        match (
+            self.place_spec(),
+            self.current_object(obs),
+            self.current_target(obs),
+        ) {
+            (Some(p), Some(o), Some(a)) => {
+                let d = o.translation.vector - a.translation.vector;
+                d.x.hypot(d.y) < 0.005 && d.z <= p.release_dz_m
+            }
+            _ => false,
+        }
+    }
+
+    /// Starts pushing a lid closed, the hand's x axis along the target's (the way nearer the
+    /// hand's turn now), the fingers closed.
+    fn start_push(&mut self, obs: &Observation) {
+        let yaw = self
+            .current_target_frame(obs)
+            .map_or(0.0, |t| skills::yaw_of(&t));
+        let turn = |y: f64| {
+            (hand_turn(&skills::top_down(obs.ee_pose.translation.vector, y))
+                - hand_turn(&obs.ee_pose))
+            .abs()
+        };
+        let flipped = skills::wrap(yaw + std::f64::consts::PI);
+        self.push_yaw = if turn(flipped) < turn(yaw) {
+            flipped
+        } else {
+            yaw
+        };
+        self.push_index = 0;
+        self.gripper = 1.0;
+        self.next(Phase::Push, obs);
     }
 
     fn start_pick(&mut self, obs: &Observation) {
@@ -436,14 +496,14 @@ impl ScriptedOperator {
             Some(o.rotation * g.fumble_direction_in_object)
         });
         let dir = dir.map(|d| Vector3::new(d.x, d.y, 0.0).normalize());
-        self.new_attempt(self.pick_tries == 0, self.model.fumble_grasp_offset_m, dir);
+        self.new_attempt(self.pick_tries, self.model.fumble_grasp_offset_m, dir);
         self.pick_tries += 1;
         self.gripper = -1.0;
         self.next(Phase::PreGrasp, obs);
     }
 
     fn start_hover(&mut self, obs: &Observation) {
-        self.new_attempt(self.place_tries == 0, self.model.fumble_offset_m, None);
+        self.new_attempt(self.place_tries, self.model.fumble_offset_m, None);
         self.place_tries += 1;
         if let (Some(p), Some(o), Some(t)) = (
             self.place_spec(),
@@ -645,7 +705,14 @@ impl ScriptedOperator {
                     return self.lost(obs);
                 };
                 let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
-                if self.reached(&d, 1.0) || stalled {
+                let align_m = self
+                    .place_spec()
+                    .map_or(self.model.position_tolerance_m, |p| {
+                        p.align_tolerance_m.min(self.model.position_tolerance_m)
+                    });
+                let aligned =
+                    d.position_m < align_m && d.angle_rad < self.model.angle_tolerance_rad;
+                if aligned || stalled {
                     self.next(Phase::Insert, obs);
                 }
                 twist
@@ -692,6 +759,25 @@ impl ScriptedOperator {
                     self.next(Phase::Retreat, obs);
                 }
                 zero
+            }
+            Phase::Push => {
+                let (Some(p), Some(t)) = (self.place_spec(), self.current_target_frame(obs)) else {
+                    return self.lost(obs);
+                };
+                let path = p.lid_push_path_in_target;
+                let Some(&[x, y, z]) = path.get(self.push_index) else {
+                    self.next(Phase::Check, obs);
+                    return zero;
+                };
+                let point = t * nalgebra::Point3::new(x, y, z);
+                let goal = skills::top_down(point.coords, self.push_yaw);
+                let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
+                if self.reached(&d, 2.0) || stalled {
+                    self.push_index += 1;
+                    self.best_m = f64::INFINITY;
+                    self.best_at_s = obs.time_s;
+                }
+                twist
             }
             Phase::Retreat => {
                 let mut goal = self.tcp_at_entry;

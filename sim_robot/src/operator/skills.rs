@@ -70,6 +70,14 @@ pub(crate) struct PlaceSpec {
     pub hover_dz_m: f64,
     /// Below this height the object may be let go, m.
     pub release_dz_m: f64,
+    /// Over the target, the object is aligned to within this before going down, m.
+    pub align_tolerance_m: f64,
+    /// The point of the target frame that the heights above are measured from and that the
+    /// object goes over (a site, e.g. the pod holder's axis), m.
+    pub anchor_in_target: [f64; 3],
+    /// After the object is in: TCP waypoints in the target frame that close a lid (pushed with
+    /// the closed fingers, the hand's x axis along the target's); empty for none.
+    pub lid_push_path_in_target: &'static [[f64; 3]],
 }
 
 /// The skills of one task.
@@ -80,7 +88,13 @@ pub(crate) struct TaskSkills {
 }
 
 /// The task families the scripted human can do.
-pub const SUPPORTED_TASKS: [&str; 3] = ["square", "square_broad", "stack_three"];
+pub const SUPPORTED_TASKS: [&str; 5] = [
+    "square",
+    "square_broad",
+    "stack_three",
+    "coffee",
+    "coffee_broad",
+];
 
 /// A cube, grasped across two faces at its centre (TCP 5 mm above it).
 fn cube(half_m: f64) -> GraspSpec {
@@ -124,6 +138,9 @@ impl TaskSkills {
                         clear_dz_m: 0.115,
                         hover_dz_m: 0.13,
                         release_dz_m: 0.0,
+                        align_tolerance_m: 0.003,
+                        anchor_in_target: [0.0; 3],
+                        lid_push_path_in_target: &[],
                     },
                 );
             }
@@ -140,6 +157,9 @@ impl TaskSkills {
                         clear_dz_m: 0.055,
                         hover_dz_m: 0.075,
                         release_dz_m: 0.051,
+                        align_tolerance_m: 0.005,
+                        anchor_in_target: [0.0; 3],
+                        lid_push_path_in_target: &[],
                     },
                 );
                 places.insert(
@@ -150,6 +170,53 @@ impl TaskSkills {
                         clear_dz_m: 0.05,
                         hover_dz_m: 0.07,
                         release_dz_m: 0.046,
+                        align_tolerance_m: 0.005,
+                        anchor_in_target: [0.0; 3],
+                        lid_push_path_in_target: &[],
+                    },
+                );
+            }
+            "coffee" | "coffee_broad" => {
+                // The pod (r 0.0243, half-height 0.0231) by its upper part: the pads' lower
+                // edges 12 mm under its top, so that they stop on the holder's rim with the
+                // pod 1.8 cm above its seat, already 3.4 cm inside the cup; then it is let go.
+                // The hand's x axis along the pod's x (mod pi), which the place aligns with the
+                // machine's x: the hand's long side then runs across, clear of the open lid.
+                grasps.insert(
+                    s("coffee_pod"),
+                    GraspSpec {
+                        point_in_object: Vector3::new(0.0, 0.0, 0.0201),
+                        yaw_symmetry_rad: PI,
+                        tcp_above_m: 0.0,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.0243,
+                    },
+                );
+                // Heights over the holder's axis site (machine frame (-0.045, 0, 0.12), the
+                // cup's centre; its floor top is 0.024 below, its rim 0.028 above). Seated, the
+                // pod's centre is 0.0009 below the site; it clears the rim 0.058 above.
+                places.insert(
+                    (s("coffee_pod"), s("coffee_machine")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: PI,
+                        final_dz_m: -0.001,
+                        clear_dz_m: 0.058,
+                        hover_dz_m: 0.075,
+                        release_dz_m: 0.03,
+                        // 0.7 mm radial clearance (1.7 mm with the contact tolerance).
+                        align_tolerance_m: 0.0005,
+                        anchor_in_target: [-0.045, 0.0, 0.12],
+                        // The lid (hinge at (-0.01, 0, 0.158), open at 120 deg, leaning back over
+                        // the column): over it, down behind it, push it forward past the point
+                        // where its weight beats the hinge friction (about 55 deg), up and away.
+                        lid_push_path_in_target: &[
+                            [-0.045, 0.0, 0.30],
+                            [0.065, 0.0, 0.30],
+                            [0.065, 0.0, 0.20],
+                            [-0.02, 0.0, 0.20],
+                            [-0.065, 0.0, 0.18],
+                            [-0.065, 0.0, 0.28],
+                        ],
                     },
                 );
             }
@@ -245,6 +312,12 @@ impl GraspSpec {
 }
 
 impl PlaceSpec {
+    /// The anchor (the point the object goes over) of a target at `target`.
+    pub fn anchor(&self, target: &Pose) -> Pose {
+        let [x, y, z] = self.anchor_in_target;
+        target * Pose::translation(x, y, z)
+    }
+
     /// The object's goal pose over `target` at height `dz_m`, for an object now at `object`
     /// held at `object_to_tcp` (`object⁻¹ · tcp`): the yaw is the symmetric choice that keeps
     /// the hand short of the target (nearer the robot), within the wrist's travel, turning the
@@ -328,8 +401,8 @@ mod tests {
 
     #[test]
     fn unsupported_tasks_say_so() {
-        let task = hitl_core::task::builtin("coffee").unwrap().unwrap();
+        let task = hitl_core::task::builtin("tool_hang").unwrap().unwrap();
         let err = TaskSkills::for_task(&task).unwrap_err();
-        assert!(err.to_string().contains("coffee"), "{err}");
+        assert!(err.to_string().contains("tool_hang"), "{err}");
     }
 }

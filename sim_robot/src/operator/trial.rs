@@ -182,7 +182,7 @@ pub fn pre_contact(
         }
         let p = skills.place(&o, &t).ok_or_else(no_goal)?;
         let (io, it) = (index(sim, &o)?, index(sim, &t)?);
-        let tp = sim.world().object_pose(it);
+        let tp = p.anchor(&sim.world().object_pose(it));
         let mut placed = tp;
         placed.translation.z += p.final_dz_m + 0.0005;
         sim.world_mut().set_object_pose(io, &placed);
@@ -193,7 +193,7 @@ pub fn pre_contact(
     let p = *skills.place(object, target).ok_or_else(no_goal)?;
     let g = *skills.grasp(object).ok_or_else(no_goal)?;
     let (io, it) = (index(sim, object)?, index(sim, target)?);
-    let target_in_base = base.inverse() * sim.world().object_pose(it);
+    let target_in_base = p.anchor(&(base.inverse() * sim.world().object_pose(it)));
     let angle = rng.random_range(0.0..std::f64::consts::TAU);
     let r = offset_m * rng.random_range(0.0..=1.0f64).sqrt();
     let dyaw = rng.random_range(-yaw_offset_rad..=yaw_offset_rad);
