@@ -6,8 +6,10 @@
 //!   that routes an episode's commands to them.
 //! - [`testing`]: test doubles of those sides and a fixed-step loop that runs whole episodes.
 //! - [`types`]: the plain value types (plans, actions, literals, twists, observations).
+//! - `ros` (feature `node`, on by default): the node's message conversions.
 //!
-//! The crate has no ROS or DDS dependency; the `teleop_gate` node converts messages at its edge.
+//! Without default features the crate has no ROS or DDS dependency; the `teleop_gate` node
+//! (`src/bin/teleop_gate`, feature `node`) converts messages at its edge.
 //!
 //! # Example
 //!
@@ -39,6 +41,8 @@
 //! ```
 
 pub mod episode;
+#[cfg(feature = "node")]
+pub mod ros;
 pub mod safety;
 pub mod sides;
 pub mod testing;
@@ -46,7 +50,7 @@ pub mod types;
 
 pub use episode::{
     Command, Episode, EpisodeConfig, EpisodeGoal, EpisodeReport, EpisodeStats, Event, Feedback,
-    GoalError, Source,
+    GoalError, Source, FULL_TELEOP_ACTION,
 };
 pub use safety::{Rejection, SafetyConfig, SafetyConfigError, SafetyFilter, WorkspaceBox};
 pub use types::{

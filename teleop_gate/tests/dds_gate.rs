@@ -1,0 +1,315 @@
+//! The `teleop_gate` node over DDS, against the real `sim_robot` node and an in-test planner,
+//! fleet queue and operator ([`common::Peer`]).
+//!
+//! The test moves its thread into a private network namespace with only loopback (the `tests`
+//! package's `netns::enter_private_namespace`, which needs root, as `scripts/netns-run` does)
+//! before it starts the node processes or opens a participant. Every wait has a deadline. Run:
+//! `scripts/netns-run cargo nextest run -p teleop_gate` (after `cargo build -p sim_robot`).
+#![cfg(feature = "node")]
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{dist, goal, Peer, PlanReply, STEP};
+use hitl_tamp_msgs::action::{RunEpisodeGoal, RunEpisodeResult};
+use hitl_tamp_msgs::msg;
+use ros2_client::action::GoalStatusEnum;
+use tests::process::NodeProcess;
+
+const ROBOT: &str = "robot_0";
+
+fn nonzero(
+    t: &hitl_tamp_msgs::ros2_interfaces_jazzy_serde::geometry_msgs::msg::TwistStamped,
+) -> bool {
+    let l = &t.twist.linear;
+    l.x != 0.0 || l.y != 0.0 || l.z != 0.0
+}
+
+#[test]
+fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_bad_input() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let ns = format!("__ns:=/{ROBOT}");
+    let sim = NodeProcess::spawn(
+        "sim_robot",
+        &common::sim_bin(),
+        &["--ros-args", "-r", &ns, "-p", "task:=square"],
+        &[],
+    );
+    let mut gate = NodeProcess::spawn(
+        "teleop_gate",
+        &common::gate_bin(),
+        &[
+            "--ros-args",
+            "-r",
+            &ns,
+            "-p",
+            "operator:=dds_test",
+            "-p",
+            "bag_root:=/tmp/gate_test_bags",
+        ],
+        &[],
+    );
+    let mut peer = Peer::new(ROBOT);
+    peer.wait_until("an IDLE heartbeat", STEP, |p| {
+        p.phase() == Some(msg::RobotStatus::IDLE)
+    });
+    peer.wait_until("joint_states", STEP, |p| p.arm_rad.len() == 7);
+
+    // Bad goals: INVALID_GOAL with a message saying what is wrong; nothing runs.
+    let bad: [(RunEpisodeGoal, &str); 4] = [
+        (goal("no_such_task", 0, 60.0), "unknown task `no_such_task`"),
+        (
+            goal("square", 0, -1.0),
+            "time_limit_s must be finite and > 0",
+        ),
+        (
+            goal("square", 0, f64::NAN),
+            "time_limit_s must be finite and > 0",
+        ),
+        (goal("square", 7, 60.0), "unknown mode 7"),
+    ];
+    for (g, why) in bad {
+        let id = peer.send_goal(g);
+        let (status, result) = peer.result(id, STEP);
+        assert_eq!(status, GoalStatusEnum::Aborted);
+        assert_eq!(result.outcome, RunEpisodeResult::INVALID_GOAL);
+        assert!(result.message.contains(why), "{}", result.message);
+    }
+    assert!(peer.plan_requests.is_empty() && peer.episode_log.is_empty());
+
+    // A HUMAN episode: a planned move, then the human attach, granted by the fake queue.
+    peer.plan_replies = [
+        PlanReply::MoveThenAttach {
+            delta_rad: 0.3,
+            duration_s: 1.0,
+        },
+        PlanReply::NoPlan("test: no plan after the attach".into()),
+    ]
+    .into();
+    let q_start = peer.arm_rad[0];
+    let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 60.0));
+    peer.wait_until("episode START", STEP, |p| !p.episode_log.is_empty());
+    let start = &peer.episode_log[0];
+    assert_eq!(
+        (start.event, start.episode_id.as_str(), start.robot.as_str()),
+        (msg::EpisodeEvent::START, "robot_0/0000", ROBOT)
+    );
+    assert_eq!((start.task.as_str(), start.seed), ("square", 3));
+    assert_eq!(start.operator, "dds_test");
+    // The plan request carries the observed state: 9 joints, the Square objects, empty hand.
+    peer.wait_until("a plan request", STEP, |p| !p.plan_requests.is_empty());
+    let req = &peer.plan_requests[0];
+    assert_eq!((req.task.as_str(), req.robot.name.len()), ("square", 9));
+    assert!(req.objects.iter().any(|o| o.name == "square_nut"));
+    assert_eq!(req.held_object, "");
+    // The arm follows the trajectory: joint 1 reaches start + 0.3 rad.
+    peer.wait_until("joint 1 at the trajectory's end", STEP, |p| {
+        (p.arm_rad[0] - (q_start + 0.3)).abs() < 0.01
+    });
+    peer.wait_until("the enqueue", STEP, |p| !p.enqueues.is_empty());
+    let enq = &peer.enqueues[0].1;
+    assert_eq!((enq.robot.as_str(), enq.action.as_str()), (ROBOT, "attach"));
+    assert_eq!(enq.action_args, vec!["square_nut", "square_peg"]);
+    assert_eq!(enq.episode_id, "robot_0/0000");
+    peer.wait_until("a WAITING_FOR_OPERATOR heartbeat", STEP, |p| {
+        p.heartbeat.as_ref().is_some_and(|h| {
+            h.phase == msg::RobotStatus::WAITING_FOR_OPERATOR && h.needed_action == "attach"
+        })
+    });
+
+    // Before the grant, operator twists are not forwarded and the arm stays put.
+    let ee_before = peer.ee_m;
+    let osc_before = peer.osc_cmds.len();
+    peer.pump_for(Duration::from_millis(400), Duration::from_millis(20), |p| {
+        p.operator_twist([0.05, 0.0, 0.0], [0.0; 3])
+    });
+    assert!(
+        peer.osc_cmds[osc_before..].iter().all(|(_, t)| !nonzero(t)),
+        "a twist was forwarded before the grant"
+    );
+    assert!(
+        dist(ee_before, peer.ee_m) < 2e-3,
+        "the arm moved before the grant"
+    );
+
+    // The grant: the gate switches to the OSC and forwards the operator's twists.
+    peer.set_active(ROBOT);
+    peer.wait_until("a HUMAN heartbeat", STEP, |p| {
+        p.phase() == Some(msg::RobotStatus::HUMAN)
+    });
+    gate.wait_for_stderr("switch_controller: active: osc_controller", STEP);
+    let ee0 = peer.ee_m;
+    peer.pump_for(Duration::from_millis(800), Duration::from_millis(20), |p| {
+        p.operator_twist([0.05, 0.0, 0.0], [0.0; 3])
+    });
+    assert!(
+        peer.osc_cmds.iter().any(|(_, t)| nonzero(t)),
+        "no twist forwarded after the grant"
+    );
+    let moved = peer.ee_m[0] - ee0[0];
+    assert!(
+        moved > 0.015,
+        "the TCP moved {moved} m along x under teleoperation"
+    );
+
+    // Input stops: the gate sends a zero twist within 0.2 s, and the arm halts.
+    let stop = Instant::now();
+    peer.pump_for(
+        Duration::from_millis(600),
+        Duration::from_millis(20),
+        |_| {},
+    );
+    let last_nonzero = peer
+        .osc_cmds
+        .iter()
+        .rposition(|(_, t)| nonzero(t))
+        .expect("forwarded twists");
+    let halt = peer.osc_cmds[last_nonzero + 1..]
+        .iter()
+        .find(|(_, t)| !nonzero(t))
+        .map(|(at, _)| at.saturating_duration_since(stop))
+        .expect("a zero twist after the input stopped");
+    assert!(halt < Duration::from_millis(200), "halt after {halt:?}");
+    let rest = peer.ee_m;
+    peer.pump_for(
+        Duration::from_millis(300),
+        Duration::from_millis(20),
+        |_| {},
+    );
+    assert!(
+        dist(rest, peer.ee_m) < 1e-4,
+        "the arm kept moving with no operator input"
+    );
+    // Input resumes: the segment continues.
+    peer.pump_for(Duration::from_millis(500), Duration::from_millis(20), |p| {
+        p.operator_twist([0.0, 0.05, 0.0], [0.0; 3])
+    });
+    assert!(
+        peer.ee_m[1] - rest[1] > 0.01,
+        "no motion after input resumed"
+    );
+    assert_eq!(peer.phase(), Some(msg::RobotStatus::HUMAN));
+
+    // "Segment done": release (no demo: the effect does not hold), replan, planner fails.
+    peer.segment_done();
+    let (status, result) = peer.result(id, STEP);
+    assert_eq!(status, GoalStatusEnum::Aborted);
+    assert_eq!(
+        result.outcome,
+        RunEpisodeResult::TAMP_FAILURE,
+        "{}",
+        result.message
+    );
+    assert!(
+        result.message.contains("test: no plan after the attach"),
+        "{}",
+        result.message
+    );
+    assert_eq!(result.episode_id, "robot_0/0000");
+    assert_eq!(
+        (result.tamp_segments, result.human_segments, result.handoffs),
+        (1, 1, 1)
+    );
+    assert!(result.waiting_duration_s > 0.3, "{result:?}");
+    assert!(
+        result.human_duration_s > 1.5 && result.tamp_duration_s > 0.9,
+        "{result:?}"
+    );
+    assert!(
+        result.human_steps > 20 && result.episode_steps > result.human_steps,
+        "{result:?}"
+    );
+    assert_eq!(result.bag_path, "/tmp/gate_test_bags/square/robot_0/0000");
+    assert_eq!(peer.releases.len(), 1);
+    assert!(!peer.releases[0].1.demo_completed);
+    assert_eq!(
+        peer.plan_requests.len(),
+        2,
+        "replanned after the human segment"
+    );
+    peer.wait_until("episode END", STEP, |p| p.episode_log.len() == 2);
+    let end = &peer.episode_log[1];
+    assert_eq!(
+        (end.event, end.outcome),
+        (msg::EpisodeEvent::END, RunEpisodeResult::TAMP_FAILURE)
+    );
+    let segs: Vec<(u32, u8, u8, &str, bool)> = peer
+        .segment_log
+        .iter()
+        .map(|(_, s)| {
+            (
+                s.segment_index,
+                s.kind,
+                s.event,
+                s.action.as_str(),
+                s.success,
+            )
+        })
+        .collect();
+    use msg::Segment as S;
+    assert_eq!(
+        segs,
+        vec![
+            (0, S::TAMP, S::START, "move", false),
+            (0, S::TAMP, S::END, "move", true),
+            (1, S::HUMAN, S::START, "attach", false),
+            (1, S::HUMAN, S::END, "attach", false),
+        ]
+    );
+    assert!(peer
+        .segment_log
+        .iter()
+        .all(|(_, s)| s.episode_id == "robot_0/0000"));
+    peer.wait_until("an IDLE heartbeat after the episode", STEP, |p| {
+        p.heartbeat
+            .as_ref()
+            .is_some_and(|h| h.phase == msg::RobotStatus::IDLE && h.episodes_completed == 1)
+    });
+
+    // Cancel during the human segment: the robot is stopped and the operator released.
+    peer.plan_replies = [PlanReply::MoveThenAttach {
+        delta_rad: -0.1,
+        duration_s: 0.3,
+    }]
+    .into();
+    peer.grant_on_enqueue = true;
+    let mut g = goal("square", RunEpisodeGoal::HUMAN, 60.0);
+    g.record = false;
+    let id = peer.send_goal(g);
+    peer.wait_until("HUMAN in the second episode", STEP, |p| {
+        p.enqueues.len() == 2 && p.phase() == Some(msg::RobotStatus::HUMAN)
+    });
+    peer.pump_for(Duration::from_millis(200), Duration::from_millis(20), |p| {
+        p.operator_twist([0.0, 0.0, 0.03], [0.0; 3])
+    });
+    let n_osc = peer.osc_cmds.len();
+    peer.cancel(id);
+    let (status, result) = peer.result(id, STEP);
+    assert_eq!(status, GoalStatusEnum::Canceled);
+    assert_eq!(
+        result.outcome,
+        RunEpisodeResult::CANCELLED,
+        "{}",
+        result.message
+    );
+    assert_eq!(
+        (result.episode_id.as_str(), result.bag_path.as_str()),
+        ("robot_0/0001", "")
+    );
+    peer.wait_until("the release after the cancel", STEP, |p| {
+        p.releases.len() == 2
+    });
+    peer.wait_until("the stop twist", STEP, |p| {
+        p.osc_cmds[n_osc..].iter().any(|(_, t)| !nonzero(t))
+    });
+    assert!(peer.active.is_empty(), "the operator is free again");
+
+    for p in [&gate, &sim] {
+        p.terminate();
+    }
+    for p in [gate, sim] {
+        let f = p.finish(STEP);
+        assert!(f.status.success(), "exit {:?}:\n{}", f.status, f.stderr);
+    }
+}
