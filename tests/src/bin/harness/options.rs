@@ -1,0 +1,422 @@
+//! The harness's command line.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+/// What the operator does the human part with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// HITL-TAMP data collection: TAMP does all but the human actions (goal mode HUMAN).
+    Hitl,
+    /// The conventional baseline: the operator does the whole task (goal mode FULL_TELEOP).
+    Conventional,
+    /// A learned policy does the human actions (goal mode POLICY).
+    Policy,
+}
+
+impl Mode {
+    /// The name on the command line and in the JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Hitl => "hitl",
+            Mode::Conventional => "conventional",
+            Mode::Policy => "policy",
+        }
+    }
+}
+
+/// Where the node executables are.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Binaries {
+    /// All in one directory (a cargo target profile directory).
+    Dir(PathBuf),
+    /// A colcon install prefix: `<prefix>/<package>/lib/<package>/<executable>`.
+    Install(PathBuf),
+}
+
+/// Every option.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    /// Task id (`square`, ...).
+    pub task: String,
+    /// Fleet size.
+    pub robots: u32,
+    /// Episodes per robot.
+    pub episodes: u32,
+    /// The mode of every goal.
+    pub mode: Mode,
+    /// The operator (only `scripted` so far).
+    pub operator: String,
+    /// Base seed: robot `i` episode `k` runs seed `seed + 10000 i + k`.
+    pub seed: u32,
+    /// Output directory (logs, episodes.jsonl, summary.json, bags).
+    pub out: Option<PathBuf>,
+    /// Simulated seconds per wall-clock second of every simulator.
+    pub time_scale: f64,
+    /// Time limit of every episode (s).
+    pub time_limit_s: f64,
+    /// Where the executables are; `None`: beside the harness's own executable.
+    pub binaries: Option<Binaries>,
+    /// Start the nodes and supervise them until Ctrl-C, sending no goals.
+    pub up: bool,
+    /// Only these roles (for `--up` and tests); empty: all.
+    pub only: Vec<String>,
+    /// Restart a node that exits while the run goes on (as launch's `respawn`).
+    pub respawn: bool,
+    /// Ask the gates to record, and start the recorders (when `bags` has a `recorder`).
+    pub record: bool,
+    /// Longest wait for every node to come up (s).
+    pub startup_timeout_s: f64,
+    /// Extra `--ros-args` items for one role, `ROLE:ARG` (e.g. `teleop_gate:-p`), in order.
+    pub node_args: Vec<(String, String)>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            task: "square".to_owned(),
+            robots: 1,
+            episodes: 1,
+            mode: Mode::Hitl,
+            operator: "scripted".to_owned(),
+            seed: 0,
+            out: None,
+            time_scale: 1.0,
+            time_limit_s: 600.0,
+            binaries: None,
+            up: false,
+            only: Vec::new(),
+            respawn: false,
+            record: false,
+            startup_timeout_s: 60.0,
+            node_args: Vec::new(),
+        }
+    }
+}
+
+/// The roles the harness starts, in start order.
+pub const ROLES: [&str; 6] = [
+    "tamp_planner",
+    "fleet_queue",
+    "sim_robot",
+    "teleop_gate",
+    "recorder",
+    "scripted_operator",
+];
+
+/// A bad command line.
+#[derive(Debug, Error, PartialEq)]
+pub enum OptionsError {
+    /// An option that does not exist.
+    #[error("unknown option `{0}` (see --help)")]
+    Unknown(String),
+    /// An option without its value.
+    #[error("{0} needs a value")]
+    MissingValue(String),
+    /// A value that does not parse or is out of range.
+    #[error("{option} {value}: {why}")]
+    BadValue {
+        /// The option.
+        option: String,
+        /// The value given.
+        value: String,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+/// What the command line asks for.
+#[derive(Debug, PartialEq)]
+pub enum Command {
+    /// Print the usage.
+    Help,
+    /// Run.
+    Run(Options),
+}
+
+/// The usage text.
+pub const USAGE: &str = "\
+harness — the launch-less HITL-TAMP run: planner, N sim robots with their gates, the fleet
+queue, the scripted operator (and recorders), then E run_episode goals per robot.
+
+usage: tests/harness [options]            (runs inside scripts/netns-run; builds nothing)
+
+  --task NAME          task id (default square)
+  --robots N           fleet size, 1..=64 (default 1)
+  --episodes E         episodes per robot, 0..=100000 (default 1)
+  --mode M             hitl | conventional | policy (default hitl)
+  --operator KIND      scripted (default; the only one so far)
+  --seed S             base seed: robot i, episode k runs seed S + 10000 i + k; the
+                       simulator of robot i starts with seed S + i (default 0)
+  --out DIR            logs, episodes.jsonl, summary.json, bags (default
+                       harness_out/<task>-<mode>-<N>r-<unix time>)
+  --time-scale X       simulated seconds per wall second, > 0 (default 1)
+  --time-limit-s T     time limit of each episode, > 0 (default 600)
+  --record             gates record and recorders run (needs the bags recorder)
+  --respawn            restart a node that exits during the run (as launch's respawn)
+  --startup-timeout-s T  longest wait for the nodes to come up (default 60)
+  --node-arg ROLE:ARG  append ARG to ROLE's --ros-args (repeat; e.g.
+                       --node-arg teleop_gate:-p --node-arg teleop_gate:human_timeout_s:=60)
+  --up                 start and supervise the nodes until Ctrl-C; send no goals
+  --only R1,R2         start only these roles (tamp_planner, fleet_queue, sim_robot,
+                       teleop_gate, recorder, scripted_operator)
+  --bin-dir DIR        the executables' directory (default: the harness's own, i.e.
+                       ${CARGO_TARGET_DIR:-target}/<profile>)
+  --install PREFIX     take the executables from a colcon install prefix instead
+  --release            (tests/harness only) use target/release instead of target/debug
+  -h, --help           this text
+
+The last stdout line is one JSON object: task, mode, robots, episodes, successes,
+tamp_failures, human_failures, operator_busy_s, wall_s, operator_busy_fraction,
+demos_per_operator_min, mean_human_segment_steps, mean_episode_steps.
+Exit status: 0 every episode ran (any outcome), 1 a node failed or episodes were lost,
+2 bad options or missing executables, 130 interrupted (Ctrl-C / SIGTERM).
+";
+
+fn parse_num<T: std::str::FromStr>(option: &str, value: &str) -> Result<T, OptionsError>
+where
+    T::Err: std::fmt::Display,
+{
+    value.parse::<T>().map_err(|e| OptionsError::BadValue {
+        option: option.to_owned(),
+        value: value.to_owned(),
+        why: e.to_string(),
+    })
+}
+
+fn bad(option: &str, value: &str, why: &str) -> OptionsError {
+    OptionsError::BadValue {
+        option: option.to_owned(),
+        value: value.to_owned(),
+        why: why.to_owned(),
+    }
+}
+
+/// Parses the arguments after the program name.
+pub fn parse<I, S>(args: I) -> Result<Command, OptionsError>
+where
+    I: IntoIterator<Item = S>,
+    S: Into<String>,
+{
+    let mut o = Options::default();
+    let mut args = args.into_iter().map(Into::into);
+    while let Some(arg) = args.next() {
+        // `--opt=value` as well as `--opt value`.
+        let (name, inline) = match arg.split_once('=') {
+            Some((n, v)) if n.starts_with("--") => (n.to_owned(), Some(v.to_owned())),
+            _ => (arg.clone(), None),
+        };
+        let mut value = |name: &str| -> Result<String, OptionsError> {
+            match inline.clone() {
+                Some(v) => Ok(v),
+                None => args
+                    .next()
+                    .ok_or_else(|| OptionsError::MissingValue(name.to_owned())),
+            }
+        };
+        match name.as_str() {
+            "-h" | "--help" => return Ok(Command::Help),
+            "--task" => {
+                let v = value(&name)?;
+                if v.is_empty() || !v.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                    return Err(bad(&name, &v, "a task id is letters, digits and _"));
+                }
+                o.task = v;
+            }
+            "--robots" => {
+                let v = value(&name)?;
+                o.robots = parse_num(&name, &v)?;
+                if !(1..=64).contains(&o.robots) {
+                    return Err(bad(&name, &v, "must be in 1..=64"));
+                }
+            }
+            "--episodes" => {
+                let v = value(&name)?;
+                o.episodes = parse_num(&name, &v)?;
+                if o.episodes > 100_000 {
+                    return Err(bad(&name, &v, "must be in 0..=100000"));
+                }
+            }
+            "--mode" => {
+                let v = value(&name)?;
+                o.mode = match v.as_str() {
+                    "hitl" => Mode::Hitl,
+                    "conventional" => Mode::Conventional,
+                    "policy" => Mode::Policy,
+                    _ => return Err(bad(&name, &v, "one of hitl, conventional, policy")),
+                };
+            }
+            "--operator" => {
+                let v = value(&name)?;
+                if v != "scripted" {
+                    return Err(bad(
+                        &name,
+                        &v,
+                        "only `scripted` exists so far (the phone page is not written)",
+                    ));
+                }
+                o.operator = v;
+            }
+            "--seed" => {
+                let v = value(&name)?;
+                o.seed = parse_num(&name, &v)?;
+            }
+            "--out" => o.out = Some(PathBuf::from(value(&name)?)),
+            "--time-scale" => {
+                let v = value(&name)?;
+                o.time_scale = parse_num(&name, &v)?;
+                if !(o.time_scale.is_finite() && o.time_scale > 0.0 && o.time_scale <= 1000.0) {
+                    return Err(bad(&name, &v, "must be in (0, 1000]"));
+                }
+            }
+            "--time-limit-s" => {
+                let v = value(&name)?;
+                o.time_limit_s = parse_num(&name, &v)?;
+                if !(o.time_limit_s.is_finite() && o.time_limit_s > 0.0) {
+                    return Err(bad(&name, &v, "must be > 0"));
+                }
+            }
+            "--startup-timeout-s" => {
+                let v = value(&name)?;
+                o.startup_timeout_s = parse_num(&name, &v)?;
+                if !(o.startup_timeout_s.is_finite() && o.startup_timeout_s > 0.0) {
+                    return Err(bad(&name, &v, "must be > 0"));
+                }
+            }
+            "--record" => o.record = true,
+            "--respawn" => o.respawn = true,
+            "--up" => o.up = true,
+            "--only" => {
+                let v = value(&name)?;
+                for role in v.split(',').filter(|r| !r.is_empty()) {
+                    if !ROLES.contains(&role) {
+                        return Err(bad(
+                            &name,
+                            &v,
+                            &format!("unknown role `{role}`; roles: {}", ROLES.join(", ")),
+                        ));
+                    }
+                    o.only.push(role.to_owned());
+                }
+            }
+            "--node-arg" => {
+                let v = value(&name)?;
+                let Some((role, arg)) = v.split_once(':') else {
+                    return Err(bad(&name, &v, "ROLE:ARG"));
+                };
+                if !ROLES.contains(&role) {
+                    return Err(bad(
+                        &name,
+                        &v,
+                        &format!("unknown role `{role}`; roles: {}", ROLES.join(", ")),
+                    ));
+                }
+                o.node_args.push((role.to_owned(), arg.to_owned()));
+            }
+            "--bin-dir" => o.binaries = Some(Binaries::Dir(PathBuf::from(value(&name)?))),
+            "--install" => o.binaries = Some(Binaries::Install(PathBuf::from(value(&name)?))),
+            // Read by the tests/harness script (which picks the harness binary); nothing here.
+            "--release" => {}
+            _ => return Err(OptionsError::Unknown(arg)),
+        }
+    }
+    Ok(Command::Run(o))
+}
+
+impl Options {
+    /// Whether the harness starts `role`.
+    pub fn starts(&self, role: &str) -> bool {
+        self.only.is_empty() || self.only.iter().any(|r| r == role)
+    }
+
+    /// Extra `--ros-args` items for `role`.
+    pub fn extra_args(&self, role: &str) -> Vec<String> {
+        self.node_args
+            .iter()
+            .filter(|(r, _)| r == role)
+            .map(|(_, a)| a.clone())
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(args: &[&str]) -> Options {
+        match parse(args.iter().copied()).unwrap() {
+            Command::Run(o) => o,
+            Command::Help => panic!("not help"),
+        }
+    }
+
+    #[test]
+    fn defaults_and_every_option() {
+        assert_eq!(run(&[]), Options::default());
+        let o = run(&[
+            "--task",
+            "square",
+            "--robots=6",
+            "--episodes",
+            "3",
+            "--mode",
+            "conventional",
+            "--operator",
+            "scripted",
+            "--seed",
+            "7",
+            "--out",
+            "/tmp/x",
+            "--time-scale",
+            "2.5",
+            "--time-limit-s",
+            "90",
+            "--record",
+            "--respawn",
+            "--only",
+            "sim_robot,fleet_queue",
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:human_timeout_s:=60",
+            "--install",
+            "install",
+            "--release",
+        ]);
+        assert_eq!(o.robots, 6);
+        assert_eq!(o.episodes, 3);
+        assert_eq!(o.mode, Mode::Conventional);
+        assert_eq!(o.seed, 7);
+        assert_eq!(o.time_scale, 2.5);
+        assert_eq!(o.time_limit_s, 90.0);
+        assert!(o.record && o.respawn && !o.up);
+        assert!(o.starts("sim_robot") && !o.starts("teleop_gate"));
+        assert_eq!(
+            o.extra_args("teleop_gate"),
+            vec!["-p".to_owned(), "human_timeout_s:=60".to_owned()]
+        );
+        assert_eq!(
+            o.binaries,
+            Some(Binaries::Install(PathBuf::from("install")))
+        );
+        assert_eq!(parse(["--help"]).unwrap(), Command::Help);
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_the_reason() {
+        let err = |args: &[&str]| parse(args.iter().copied()).unwrap_err().to_string();
+        assert!(err(&["--robots", "0"]).contains("1..=64"));
+        assert!(err(&["--robots", "two"]).contains("invalid digit"));
+        assert!(err(&["--mode", "auto"]).contains("hitl, conventional, policy"));
+        assert!(err(&["--operator", "phone"]).contains("only `scripted`"));
+        assert!(err(&["--time-scale", "0"]).contains("(0, 1000]"));
+        assert!(err(&["--time-scale", "NaN"]).contains("(0, 1000]"));
+        assert!(err(&["--time-limit-s", "-1"]).contains("> 0"));
+        assert!(err(&["--task", "../x"]).contains("letters"));
+        assert!(err(&["--only", "sim_robot,gate"]).contains("unknown role `gate`"));
+        assert!(err(&["--node-arg", "nope"]).contains("ROLE:ARG"));
+        assert!(err(&["--seed"]).contains("needs a value"));
+        assert!(err(&["--frobnicate"]).contains("unknown option"));
+    }
+}
