@@ -106,9 +106,15 @@ fn main() {
         }
     }
     if tasks.is_empty() {
-        tasks = ["square", "stack_three", "coffee"]
-            .map(String::from)
-            .to_vec();
+        tasks = [
+            "square",
+            "stack_three",
+            "coffee",
+            "three_piece_assembly",
+            "tool_hang",
+        ]
+        .map(String::from)
+        .to_vec();
     }
     let model = HumanModel::default();
     println!("scripted operator, default human model: {model:?}");
@@ -131,8 +137,9 @@ fn main() {
             continue;
         }
         // Conventional teleoperation from a reset.
+        let full_supported = new_human(0).is_ok_and(|h| h.supports(NeededAction::FullTeleop));
         let mut full = Vec::new();
-        for k in 0..trials as u64 {
+        for k in 0..if full_supported { trials as u64 } else { 0 } {
             let seed = seed0 + k;
             let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, NoiseLevel::None)
                 .expect("the task loads");
@@ -154,10 +161,21 @@ fn main() {
             }
         }
         let full_s = summarise(&full, |r| r.effect_steps);
-        print_line("full_teleop (steps to success)", &full_s);
+        if full_supported {
+            print_line("full_teleop (steps to success)", &full_s);
+        } else {
+            println!("  full_teleop: not supported (some goal has no pick or place skill)");
+        }
         // Human attach steps from a pre-contact pose.
         let mut attach_json = Vec::new();
         for (o, t) in def.attachments() {
+            let mut probe_sim =
+                Simulator::new(SimConfig::default(), def.clone(), seed0, NoiseLevel::None)
+                    .expect("the task loads");
+            if let Err(e) = pre_contact(&mut probe_sim, &o, &t, 0.0, 0.0, seed0) {
+                println!("  attach {o}->{t}: not supported ({e})");
+                continue;
+            }
             let mut res = Vec::new();
             for k in 0..trials as u64 {
                 let seed = seed0 + k;
@@ -204,7 +222,11 @@ fn main() {
         }
         json_tasks.push(format!(
             "\"{task}\": {{\"supported\": true, \"full_teleop\": {}, \"attach\": [{}]}}",
-            summary_json(&full_s),
+            if full_supported {
+                summary_json(&full_s)
+            } else {
+                "null".to_string()
+            },
             attach_json.join(", ")
         ));
     }

@@ -91,3 +91,61 @@ fn the_same_seed_gives_the_same_commands() {
     assert_eq!(run(7), run(7));
     assert_ne!(run(7), run(8));
 }
+
+#[test]
+fn full_teleop_coffee_seats_the_pod_and_closes_the_lid() {
+    let mut s = sim("coffee", 1);
+    let mut h = human("coffee", 1, HumanModel::default());
+    let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 1200).unwrap();
+    assert!(r.success, "{r:?}");
+    let lid = s.world().joint_positions()["lid_hinge"];
+    assert!(lid < 15f64.to_radians(), "lid at {lid} rad");
+}
+
+#[test]
+fn attach_inserts_piece_1_and_the_tool_hang_frame() {
+    for (task, object, target) in [
+        ("three_piece_assembly", "piece_1", "base"),
+        ("tool_hang", "frame", "stand"),
+    ] {
+        let mut s = sim(task, 2);
+        pre_contact(&mut s, object, target, 0.003, 0.05, 2).unwrap();
+        let mut h = human(task, 2, HumanModel::default());
+        let r = run_trial(
+            &mut s,
+            &mut h,
+            NeededAction::Attach,
+            Some((object, target)),
+            400,
+        )
+        .unwrap();
+        assert!(r.success && r.done_steps.is_some(), "{task}: {r:?}");
+    }
+}
+
+#[test]
+fn a_goal_without_a_skill_is_given_up_not_claimed_done() {
+    // Tool Hang's second step (hanging the tool) is beyond the scripted human: with the frame
+    // in place it neither moves nor says done.
+    let mut s = sim("tool_hang", 1);
+    let frame = s.world().object_index("frame").unwrap();
+    let stand = s.world().object_index("stand").unwrap();
+    let mut placed = s.world().object_pose(stand)
+        * hitl_core::se3::Pose::translation(0.0, 0.045, 0.17 + 0.01625 + 0.0005);
+    placed.rotation = nalgebra::UnitQuaternion::identity();
+    s.world_mut().set_object_pose(frame, &placed);
+    let h0 = human("tool_hang", 1, HumanModel::default());
+    assert!(!h0.supports(NeededAction::FullTeleop));
+    assert!(h0.supports(NeededAction::Attach));
+    let mut h = human("tool_hang", 1, HumanModel::default());
+    let r = run_trial(
+        &mut s,
+        &mut h,
+        NeededAction::Attach,
+        Some(("tool", "frame")),
+        40,
+    )
+    .unwrap();
+    assert!(!r.success && r.done_steps.is_none(), "{r:?}");
+    assert_eq!(h.phase(), sim_robot::operator::Phase::GaveUp);
+}

@@ -140,6 +140,8 @@ pub enum Phase {
     Check,
     /// The segment is done.
     Done,
+    /// The human has no skill for what is needed (it sends nothing but zero twists).
+    GaveUp,
 }
 
 /// Counts of what happened in a segment.
@@ -258,6 +260,18 @@ impl ScriptedOperator {
     /// The model.
     pub fn model(&self) -> &HumanModel {
         &self.model
+    }
+
+    /// Whether the human has the skills for `action` on its task: every goal (pick and place)
+    /// for `full_teleop`, some goal's place for `attach`.
+    pub fn supports(&self, action: NeededAction) -> bool {
+        let goals = self.task.attachments();
+        match action {
+            NeededAction::FullTeleop => goals
+                .iter()
+                .all(|(o, t)| self.skills.can_pick_and_place(o, t)),
+            NeededAction::Attach => goals.iter().any(|(o, t)| self.skills.place(o, t).is_some()),
+        }
     }
 
     /// The step the human is at.
@@ -430,6 +444,15 @@ impl ScriptedOperator {
                 }
             }
         }
+        if self.place_spec().is_none() {
+            log::warn!(
+                "operator: no skill for {:?} in task {}; giving up",
+                self.current,
+                self.task.name
+            );
+            self.next(Phase::GaveUp, obs);
+            return;
+        }
         if self.grasp.is_none() && action == NeededAction::Attach && self.stats.attempts == 0 {
             // At a hand-off for `attach`, TAMP holds the object: believe it if the object is
             // near the hand and the fingers are not shut.
@@ -440,6 +463,15 @@ impl ScriptedOperator {
                     self.grip_opening_m = obs.gripper_opening_m;
                 }
             }
+        }
+        if self.grasp.is_none() && self.grasp_spec().is_none() && !self.object_placed(obs) {
+            log::warn!(
+                "operator: cannot pick {:?} in task {}; giving up",
+                self.current,
+                self.task.name
+            );
+            self.next(Phase::GaveUp, obs);
+            return;
         }
         let has_lid = self
             .place_spec()
@@ -624,7 +656,7 @@ impl ScriptedOperator {
         let zero = [0.0; 6];
         let in_phase_s = obs.time_s - self.phase_since_s;
         match self.phase {
-            Phase::Idle | Phase::Done => {
+            Phase::Idle | Phase::Done | Phase::GaveUp => {
                 self.hand.stop();
                 zero
             }

@@ -87,13 +87,17 @@ pub(crate) struct TaskSkills {
     places: BTreeMap<(String, String), PlaceSpec>,
 }
 
-/// The task families the scripted human can do.
-pub const SUPPORTED_TASKS: [&str; 5] = [
+/// The tasks the scripted human has skills for, some only in part (Three Assembly: piece 1 only; Tool Hang: the frame's insertion from the hand only.)
+pub const SUPPORTED_TASKS: [&str; 9] = [
     "square",
     "square_broad",
     "stack_three",
     "coffee",
     "coffee_broad",
+    "three_piece_assembly",
+    "three_piece_assembly_broad",
+    "tool_hang",
+    "tool_hang_broad",
 ];
 
 /// A cube, grasped across two faces at its centre (TCP 5 mm above it).
@@ -220,6 +224,69 @@ impl TaskSkills {
                     },
                 );
             }
+            "three_piece_assembly" | "three_piece_assembly_broad" => {
+                // Piece 1 by its knob (a 0.034 cube on top, centre 0.034 above the piece's
+                // frame). Piece 2 (0.12 wide, no handle) does not fit the Panda's 0.08 stroke:
+                // no grasp, no place; its goal is beyond the human here.
+                grasps.insert(
+                    s("piece_1"),
+                    GraspSpec {
+                        point_in_object: Vector3::new(0.0, 0.0, 0.034),
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        tcp_above_m: 0.004,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.017,
+                    },
+                );
+                // Into the base's 0.114 hole (6 mm clearance per side), standing on the table:
+                // the piece's frame 0.032 above the base's; it clears the base's top 0.075 above.
+                places.insert(
+                    (s("piece_1"), s("base")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: 0.032,
+                        clear_dz_m: 0.075,
+                        hover_dz_m: 0.09,
+                        release_dz_m: 0.04,
+                        align_tolerance_m: 0.002,
+                        anchor_in_target: [0.0; 3],
+                        lid_push_path_in_target: &[],
+                    },
+                );
+            }
+            "tool_hang" | "tool_hang_broad" => {
+                // The frame by its grip (a 0.0254 cylinder around the arm, centre 0.0375 from
+                // the corner), rod down, the hand's x along the arm. Hanging the tool (its ring
+                // threaded over the arm's end) is beyond the human here, and so is picking the
+                // frame up from the table (it lies flat: a regrasp to stand it up).
+                grasps.insert(
+                    s("frame"),
+                    GraspSpec {
+                        point_in_object: Vector3::new(0.0375, 0.0, 0.0),
+                        yaw_symmetry_rad: PI,
+                        tcp_above_m: 0.004,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.0127,
+                    },
+                );
+                // The rod (0.0075 square, tip 0.17625 under the corner) into the column's
+                // 0.012 bore (top at the `mount` site, 0.16 deep): fully in, the corner is
+                // 0.01625 over the mount; the tip clears the column top with the corner
+                // 0.18125 over it.
+                places.insert(
+                    (s("frame"), s("stand")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: 0.01625,
+                        clear_dz_m: 0.18125,
+                        hover_dz_m: 0.19,
+                        release_dz_m: 0.022,
+                        align_tolerance_m: 0.001,
+                        anchor_in_target: [0.0, 0.045, 0.17],
+                        lid_push_path_in_target: &[],
+                    },
+                );
+            }
             other => {
                 return Err(OperatorError::UnsupportedTask {
                     task: other.to_string(),
@@ -227,15 +294,23 @@ impl TaskSkills {
                 })
             }
         }
-        for (o, t) in task.attachments() {
-            if !places.contains_key(&(o.clone(), t.clone())) || !grasps.contains_key(&o) {
-                return Err(OperatorError::UnsupportedTask {
-                    task: format!("{} (goal Attached({o}, {t}))", task.name),
-                    supported: SUPPORTED_TASKS.join(", "),
-                });
-            }
+        if !task
+            .attachments()
+            .iter()
+            .any(|(o, t)| places.contains_key(&(o.clone(), t.clone())))
+        {
+            return Err(OperatorError::UnsupportedTask {
+                task: task.name.clone(),
+                supported: SUPPORTED_TASKS.join(", "),
+            });
         }
         Ok(Self { grasps, places })
+    }
+
+    /// Whether the human can pick `object` and put it on `target` (a whole goal, as
+    /// `full_teleop` needs).
+    pub fn can_pick_and_place(&self, object: &str, target: &str) -> bool {
+        self.grasp(object).is_some() && self.place(object, target).is_some()
     }
 
     /// The grasp of `object`.
@@ -400,9 +475,15 @@ mod tests {
     }
 
     #[test]
-    fn unsupported_tasks_say_so() {
+    fn partly_supported_tasks_say_which_goals() {
         let task = hitl_core::task::builtin("tool_hang").unwrap().unwrap();
-        let err = TaskSkills::for_task(&task).unwrap_err();
-        assert!(err.to_string().contains("tool_hang"), "{err}");
+        let skills = TaskSkills::for_task(&task).unwrap();
+        assert!(skills.place("frame", "stand").is_some());
+        assert!(skills.place("tool", "frame").is_none());
+        assert!(!skills.can_pick_and_place("tool", "frame"));
+        let mut other = task.clone();
+        other.name = "no_such_task".into();
+        let err = TaskSkills::for_task(&other).unwrap_err();
+        assert!(err.to_string().contains("no_such_task"), "{err}");
     }
 }

@@ -37,6 +37,14 @@ pub enum TrialError {
         /// Target.
         target: String,
     },
+    /// The human has no grasp or place skill for this goal.
+    #[error("no skill to pick {object} and put it on {target}")]
+    NoSkill {
+        /// Object.
+        object: String,
+        /// Target.
+        target: String,
+    },
     /// No arm configuration reaches the pre-contact pose.
     #[error("no IK solution for the pre-contact pose of {object}")]
     Unreachable {
@@ -180,7 +188,10 @@ pub fn pre_contact(
         if o == object && t == target {
             break;
         }
-        let p = skills.place(&o, &t).ok_or_else(no_goal)?;
+        let p = skills.place(&o, &t).ok_or_else(|| TrialError::NoSkill {
+            object: o.clone(),
+            target: t.clone(),
+        })?;
         let (io, it) = (index(sim, &o)?, index(sim, &t)?);
         let tp = p.anchor(&sim.world().object_pose(it));
         let mut placed = tp;
@@ -190,8 +201,19 @@ pub fn pre_contact(
             sim.step();
         }
     }
-    let p = *skills.place(object, target).ok_or_else(no_goal)?;
-    let g = *skills.grasp(object).ok_or_else(no_goal)?;
+    if !task
+        .attachments()
+        .iter()
+        .any(|(o, t)| o == object && t == target)
+    {
+        return Err(no_goal());
+    }
+    let no_skill = || TrialError::NoSkill {
+        object: object.to_string(),
+        target: target.to_string(),
+    };
+    let p = *skills.place(object, target).ok_or_else(no_skill)?;
+    let g = *skills.grasp(object).ok_or_else(no_skill)?;
     let (io, it) = (index(sim, object)?, index(sim, target)?);
     let target_in_base = p.anchor(&(base.inverse() * sim.world().object_pose(it)));
     let angle = rng.random_range(0.0..std::f64::consts::TAU);
