@@ -323,6 +323,24 @@ pub struct TampPlanner {
     domain: Domain,
     streams: Vec<Stream>,
     constraints_dir: Option<PathBuf>,
+    /// Lower-case predicate name → its spelling in the domain file (the parser folds case;
+    /// plans report predicates as the domain spells them, e.g. `Attached`).
+    spelling: BTreeMap<String, String>,
+}
+
+/// Every `(Name` in `text` whose name has an upper-case letter, by its lower-case form.
+fn predicate_spelling(text: &str) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    for chunk in text.split('(').skip(1) {
+        let name: String = chunk
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '-' || *c == '_')
+            .collect();
+        if name.chars().any(char::is_uppercase) {
+            out.entry(name.to_lowercase()).or_insert(name);
+        }
+    }
+    out
 }
 
 fn finite_pose(p: &Pose) -> bool {
@@ -341,6 +359,7 @@ impl TampPlanner {
             domain,
             streams,
             constraints_dir,
+            spelling: predicate_spelling(DOMAIN_PDDL),
         })
     }
 
@@ -800,7 +819,18 @@ impl TampPlanner {
                 deferred: a.deferred,
                 trajectory,
                 gripper_after,
-                effects: a.effects.clone(),
+                effects: a
+                    .effects
+                    .iter()
+                    .map(|l| PlanLiteral {
+                        predicate: self
+                            .spelling
+                            .get(&l.predicate)
+                            .cloned()
+                            .unwrap_or_else(|| l.predicate.clone()),
+                        ..l.clone()
+                    })
+                    .collect(),
                 replan_after: a.human,
             });
         }
