@@ -2,15 +2,18 @@
 //!
 //! - `hitl_bags info DIR... [--json]`: topics, types, counts, duration and custom_data per bag;
 //! - `hitl_bags reindex DIR`: rebuild `metadata.yaml` and the MCAP summary of a bag whose
-//!   writer was killed.
+//!   writer was killed;
+//! - `hitl_bags learn-constraints --task T BAGS... -o FILE [--delta-m D]`: the constraints file
+//!   of decision 0006 from the human segments of recorded demos.
 //!
 //! Exits non-zero (with the reason on stderr) when a bag is missing or corrupt.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use bags::{reindex, BagReader};
+use bags::{cdr, reindex, BagReader};
 use clap::{Parser, Subcommand};
+use hitl_tamp_msgs::msg::Segment;
 use serde_json::json;
 
 #[derive(Parser)]
@@ -38,6 +41,23 @@ enum Cmd {
     Reindex {
         /// Bag directory.
         dir: PathBuf,
+    },
+    /// Learn PreAttach / AttachGrasp constraints from the human segments of recorded demos
+    /// (decision 0006's file). Bags lacking the needed topics or segments are reported and
+    /// skipped.
+    LearnConstraints {
+        /// Task id, e.g. square.
+        #[arg(long)]
+        task: String,
+        /// Bag directories.
+        #[arg(required = true)]
+        bags: Vec<PathBuf>,
+        /// Output file.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Smallest distance between the two objects at the pre-contact state, m.
+        #[arg(long, default_value_t = 0.05)]
+        delta_m: f64,
     },
 }
 
@@ -73,8 +93,11 @@ fn info(dir: &PathBuf, verify: bool) -> Result<serde_json::Value> {
             })
         })
         .collect();
+    let segments = segments(&bag).with_context(|| format!("cannot read bag {}", dir.display()))?;
     Ok(json!({
         "path": dir.display().to_string(),
+        "segments": segments,
+        "outcome": m.custom_data.get("outcome"),
         "storage": m.storage_identifier,
         "version": m.version,
         "ros_distro": m.ros_distro,
@@ -86,6 +109,39 @@ fn info(dir: &PathBuf, verify: bool) -> Result<serde_json::Value> {
         "channels": channels.len(),
         "custom_data": m.custom_data,
     }))
+}
+
+/// The segments of a bag (from its `segment` topic): index, kind, action, times, success.
+fn segments(bag: &BagReader) -> Result<Vec<serde_json::Value>> {
+    let start = bag.metadata().starting_time.nanoseconds_since_epoch;
+    let mut by_index: std::collections::BTreeMap<u32, serde_json::Value> = Default::default();
+    for m in bag.messages() {
+        let m = m?;
+        if !m.topic.ends_with("/segment") {
+            continue;
+        }
+        let Ok(s) = cdr::decode::<Segment>(&m.data) else {
+            continue;
+        };
+        let t = m.log_time_ns.saturating_sub(start) as f64 * 1e-9;
+        let kind = match s.kind {
+            Segment::TAMP => "TAMP",
+            Segment::HUMAN => "HUMAN",
+            Segment::POLICY => "POLICY",
+            _ => "UNKNOWN",
+        };
+        let e = by_index.entry(s.segment_index).or_insert_with(|| {
+            json!({"index": s.segment_index, "kind": kind, "action": s.action,
+                   "args": s.action_args, "start_s": null, "end_s": null, "success": null})
+        });
+        if s.event == Segment::END {
+            e["end_s"] = json!(t);
+            e["success"] = json!(s.success);
+        } else {
+            e["start_s"] = json!(t);
+        }
+    }
+    Ok(by_index.into_values().collect())
 }
 
 fn print_text(v: &serde_json::Value) {
@@ -109,6 +165,28 @@ fn print_text(v: &serde_json::Value) {
             t["type"].as_str().unwrap_or(""),
             t["message_count"]
         );
+    }
+    if let Some(outcome) = v["outcome"].as_str() {
+        println!("Outcome:      {outcome}");
+    }
+    let segs = v["segments"].as_array().cloned().unwrap_or_default();
+    if !segs.is_empty() {
+        println!("Segments:");
+        for s in segs {
+            println!(
+                "  {} {} {}: {} .. {} s, success {}",
+                s["index"],
+                s["kind"].as_str().unwrap_or(""),
+                s["action"].as_str().unwrap_or(""),
+                s["start_s"]
+                    .as_f64()
+                    .map_or("?".into(), |t| format!("{t:.3}")),
+                s["end_s"]
+                    .as_f64()
+                    .map_or("?".into(), |t| format!("{t:.3}")),
+                s["success"]
+            );
+        }
     }
     if let Some(custom) = v["custom_data"].as_object().filter(|c| !c.is_empty()) {
         println!("Custom data:");
@@ -155,6 +233,36 @@ fn main() -> Result<()> {
                 dir.display(),
                 report.metadata.message_count
             );
+        }
+        Cmd::LearnConstraints {
+            task,
+            bags,
+            output,
+            delta_m,
+        } => {
+            let learned = bags::constraints::learn(&task, &bags, delta_m)?;
+            for skip in &learned.skipped {
+                eprintln!("{skip}");
+            }
+            if learned.file.actions.is_empty() {
+                anyhow::bail!(
+                    "no constraints learned from {} bag(s); nothing written",
+                    bags.len()
+                );
+            }
+            let text = serde_json::to_string_pretty(&learned.file)?;
+            std::fs::write(&output, text + "\n")
+                .with_context(|| format!("cannot write {}", output.display()))?;
+            for a in &learned.file.actions {
+                println!(
+                    "{}({}, {}): {} demo(s)",
+                    a.action,
+                    a.object,
+                    a.target,
+                    a.demos.len()
+                );
+            }
+            println!("{} written", output.display());
         }
     }
     Ok(())
