@@ -164,12 +164,15 @@ impl Fleet {
             return refuse(format!("robot {}: action name is empty", req.robot));
         }
         self.note_robot(&req.robot);
+        // The queue (and so `needed_action` in the status, which the operator acts on) holds
+        // the action's name only, as decision 0005 has it (`attach`, `full_teleop`); the
+        // arguments go to the answer's text.
         let action = if req.action_args.is_empty() {
             req.action.clone()
         } else {
             format!("{} {}", req.action, req.action_args.join(" "))
         };
-        match self.queue.enqueue(&req.robot, &action, now_s) {
+        match self.queue.enqueue(&req.robot, &req.action, now_s) {
             Ok(outcome) => {
                 self.changed = true;
                 let episode = if req.episode_id.is_empty() {
@@ -388,6 +391,22 @@ mod tests {
         assert_eq!(s.demos_completed, 1);
         assert!((s.operator_busy_s - 0.9).abs() < 1e-9);
         assert!((s.operator_idle_s - 0.1).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_status_names_the_action_without_its_arguments() {
+        let mut f = Fleet::new(0.0, 1.0).unwrap();
+        let mut req = enqueue("robot_0", "attach");
+        req.action_args = vec!["square_nut".into(), "square_peg".into()];
+        let a = f.enqueue(&req, 0.1);
+        assert!(
+            a.message.contains("`attach square_nut square_peg`"),
+            "{a:?}"
+        );
+        f.enqueue(&enqueue("robot_1", "full_teleop"), 0.2);
+        let s = f.status_msg(0.3, Time::default());
+        assert_eq!(s.robots[0].needed_action, "attach");
+        assert_eq!(s.robots[1].needed_action, "full_teleop");
     }
 
     #[test]
