@@ -615,6 +615,13 @@ fn start_human(
     *handoffs += 1;
     match ScriptedOperator::new(task, model, handoff_seed(seed, *handoffs)) {
         Ok(mut h) => {
+            if !h.supports(action) {
+                log::warn!(
+                    "{}: the scripted operator has no skills for {} of {task_name}; it will give up",
+                    grant.robot,
+                    action.name()
+                );
+            }
             h.hand_off(action, time_s);
             Some(h)
         }
