@@ -203,7 +203,10 @@ fn main() {
                 ) {
                     Ok(r) => {
                         if !r.success {
-                            println!("  attach {o} on {t} seed {seed} failed: {r:?}");
+                            println!(
+                                "  attach {o} on {t} seed {seed} failed: {r:?}; joints at the end {:?}",
+                                sim.world().joint_positions()
+                            );
                         }
                         res.push(r)
                     }
