@@ -11,7 +11,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{dist, goal, Peer, PlanReply, STEP};
+use common::{dist, goal, Peer, PlanReply, Procs, STEP};
 use hitl_tamp_msgs::action::{RunEpisodeGoal, RunEpisodeResult};
 use hitl_tamp_msgs::msg;
 use ros2_client::action::GoalStatusEnum;
@@ -30,13 +30,17 @@ fn nonzero(
 fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_bad_input() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let ns = format!("__ns:=/{ROBOT}");
-    let sim = NodeProcess::spawn(
+    let mut procs = Procs::default();
+    procs.add(
         "sim_robot",
-        &common::sim_bin(),
-        &["--ros-args", "-r", &ns, "-p", "task:=square"],
-        &[],
+        NodeProcess::spawn(
+            "sim_robot",
+            &common::sim_bin(),
+            &["--ros-args", "-r", &ns, "-p", "task:=square"],
+            &[],
+        ),
     );
-    let mut gate = NodeProcess::spawn(
+    let gate = NodeProcess::spawn(
         "teleop_gate",
         &common::gate_bin(),
         &[
@@ -50,6 +54,7 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
         ],
         &[],
     );
+    procs.add("teleop_gate", gate);
     let mut peer = Peer::new(ROBOT);
     peer.wait_until("an IDLE heartbeat", STEP, |p| {
         p.phase() == Some(msg::RobotStatus::IDLE)
@@ -138,7 +143,9 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
     peer.wait_until("a HUMAN heartbeat", STEP, |p| {
         p.phase() == Some(msg::RobotStatus::HUMAN)
     });
-    gate.wait_for_stderr("switch_controller: active: osc_controller", STEP);
+    procs
+        .get("teleop_gate")
+        .wait_for_stderr("switch_controller: active: osc_controller", STEP);
     let ee0 = peer.ee_m;
     peer.pump_for(Duration::from_millis(800), Duration::from_millis(20), |p| {
         p.operator_twist([0.05, 0.0, 0.0], [0.0; 3])
@@ -305,11 +312,126 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
     });
     assert!(peer.active.is_empty(), "the operator is free again");
 
-    for p in [&gate, &sim] {
-        p.terminate();
-    }
-    for p in [gate, sim] {
-        let f = p.finish(STEP);
-        assert!(f.status.success(), "exit {:?}:\n{}", f.status, f.stderr);
-    }
+    // The robot's simulator dies mid-human-segment: ROBOT_LOST, the operator is released and
+    // the heartbeat says LOST.
+    let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 60.0));
+    peer.wait_until("HUMAN in the third episode", STEP, |p| {
+        p.enqueues.len() == 3 && p.phase() == Some(msg::RobotStatus::HUMAN)
+    });
+    drop(procs.take("sim_robot")); // SIGKILL
+    let killed = Instant::now();
+    let (status, result) = peer.result(id, STEP);
+    let lost_after = killed.elapsed();
+    assert_eq!(status, GoalStatusEnum::Aborted);
+    assert_eq!(
+        result.outcome,
+        RunEpisodeResult::ROBOT_LOST,
+        "{}",
+        result.message
+    );
+    assert!(
+        lost_after < Duration::from_secs(2),
+        "ROBOT_LOST after {lost_after:?}"
+    );
+    peer.wait_until("the release after the loss", STEP, |p| {
+        p.releases.len() == 3
+    });
+    peer.wait_until("a LOST heartbeat", STEP, |p| {
+        p.phase() == Some(msg::RobotStatus::LOST)
+    });
+
+    procs.finish_all();
+}
+
+/// With `use_sim_time`, the gate's durations are in simulated time (`/clock`): a 1 s planned
+/// move at `time_scale` 4 takes about 0.25 s of wall time but reports about 1 s.
+#[test]
+fn with_use_sim_time_the_gate_measures_in_simulated_time() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let ns = format!("__ns:=/{ROBOT}");
+    let mut procs = Procs::default();
+    let sim = NodeProcess::spawn(
+        "sim_robot",
+        &common::sim_bin(),
+        &[
+            "--ros-args",
+            "-r",
+            &ns,
+            "-p",
+            "time_scale:=4.0",
+            "-p",
+            "use_sim_time:=true",
+        ],
+        &[],
+    );
+    let gate = NodeProcess::spawn(
+        "teleop_gate",
+        &common::gate_bin(),
+        &["--ros-args", "-r", &ns, "-p", "use_sim_time:=true"],
+        &[],
+    );
+    procs.add("sim_robot", sim);
+    procs.add("teleop_gate", gate);
+    let mut peer = Peer::new(ROBOT);
+    peer.grant_on_enqueue = true;
+    peer.plan_replies = [
+        PlanReply::MoveThenAttach {
+            delta_rad: 0.2,
+            duration_s: 1.0,
+        },
+        PlanReply::NoPlan("done".into()),
+    ]
+    .into();
+    peer.wait_until("an IDLE heartbeat", STEP, |p| {
+        p.phase() == Some(msg::RobotStatus::IDLE)
+    });
+    let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 60.0));
+    peer.wait_until("HUMAN", STEP, |p| {
+        p.phase() == Some(msg::RobotStatus::HUMAN)
+    });
+    let tamp_end = peer
+        .segment_log
+        .iter()
+        .find(|(_, s)| s.kind == msg::Segment::TAMP && s.event == msg::Segment::END)
+        .map(|(at, _)| *at)
+        .expect("the TAMP segment ended");
+    let tamp_start = peer.segment_log[0].0;
+    let wall_s = tamp_end.duration_since(tamp_start).as_secs_f64();
+    peer.segment_done();
+    let (_, result) = peer.result(id, STEP);
+    assert_eq!(
+        result.outcome,
+        RunEpisodeResult::TAMP_FAILURE,
+        "{}",
+        result.message
+    );
+    // At least the trajectory's 1 s, at most 1 s plus settling, in simulated time; the wall
+    // clock saw about a quarter of it.
+    assert!(
+        (1.0..1.6).contains(&result.tamp_duration_s),
+        "TAMP segment took {} s of simulated time",
+        result.tamp_duration_s
+    );
+    assert!(
+        wall_s < 0.75 * result.tamp_duration_s,
+        "wall {wall_s} s vs simulated {} s",
+        result.tamp_duration_s
+    );
+    // Stamps are simulated time too (the sim's clock starts at 0 with the node).
+    peer.wait_until("episode END", STEP, |p| {
+        p.episode_log
+            .iter()
+            .any(|e| e.event == msg::EpisodeEvent::END)
+    });
+    let end = peer
+        .episode_log
+        .iter()
+        .find(|e| e.event == msg::EpisodeEvent::END)
+        .map(|e| f64::from(e.header.stamp.sec))
+        .unwrap_or(f64::NAN);
+    assert!(
+        end < 600.0,
+        "episode END stamped {end} s: not simulated time"
+    );
+    procs.finish_all();
 }

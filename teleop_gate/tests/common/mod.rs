@@ -30,6 +30,7 @@ use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
 use hitl_tamp_msgs::{srv, RosAction, RosMessage, RosService};
 use ros2_client::action::{ActionClient, GoalId, GoalStatusEnum};
 use ros2_client::{MessageTypeName, Publisher, Server, Subscription};
+use tests::process::NodeProcess;
 
 /// The gate binary of this package.
 pub fn gate_bin() -> PathBuf {
@@ -514,4 +515,62 @@ pub fn goal(task: &str, mode: u8, time_limit_s: f64) -> RunEpisodeGoal {
 /// Distance between two points, m.
 pub fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Node processes that print their stderr when the test panics while they run (so a CI failure
+/// shows what the nodes said). Dropping a process kills it.
+#[derive(Default)]
+pub struct Procs(Vec<(&'static str, NodeProcess)>);
+
+impl Procs {
+    /// Adds a started process under `name`.
+    pub fn add(&mut self, name: &'static str, p: NodeProcess) {
+        self.0.push((name, p));
+    }
+
+    /// The process `name`.
+    pub fn get(&mut self, name: &str) -> &mut NodeProcess {
+        &mut self
+            .0
+            .iter_mut()
+            .find(|(n, _)| *n == name)
+            .unwrap_or_else(|| panic!("no process {name}"))
+            .1
+    }
+
+    /// Takes the process `name` out (to finish or kill it).
+    pub fn take(&mut self, name: &str) -> NodeProcess {
+        let i = self
+            .0
+            .iter()
+            .position(|(n, _)| *n == name)
+            .unwrap_or_else(|| panic!("no process {name}"));
+        self.0.remove(i).1
+    }
+
+    /// SIGTERM to all, then waits for each to exit cleanly.
+    pub fn finish_all(&mut self) {
+        for (_, p) in &self.0 {
+            p.terminate();
+        }
+        for (name, p) in std::mem::take(&mut self.0) {
+            let f = p.finish(STEP);
+            assert!(
+                f.status.success(),
+                "{name} exited with {:?}:\n{}",
+                f.status,
+                f.stderr
+            );
+        }
+    }
+}
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            for (name, p) in &self.0 {
+                eprintln!("---- {name} stderr ----\n{}", p.stderr());
+            }
+        }
+    }
 }

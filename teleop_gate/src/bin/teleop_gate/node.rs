@@ -425,6 +425,28 @@ fn lib_twist(m: &geometry_msgs::TwistStamped) -> Twist {
     Twist::new([l.x, l.y, l.z], [a.x, a.y, a.z])
 }
 
+/// The next time a periodic job is due after it ran at `now`: one period after the last due
+/// time, or one period from now when it fell behind (or the clock stood still, as a simulated
+/// clock does before the first `/clock`), so it never runs on every poll.
+fn next_due(due_s: f64, period_s: f64, now_s: f64) -> f64 {
+    let next = due_s + period_s;
+    if next <= now_s {
+        now_s + period_s
+    } else {
+        next
+    }
+}
+
+/// The report of an episode cancelled before the state machine ran (during the reset).
+fn cancelled_report(message: &str) -> EpisodeReport {
+    EpisodeReport {
+        outcome: teleop_gate::Outcome::Cancelled,
+        message: message.to_string(),
+        stats: teleop_gate::EpisodeStats::default(),
+        duration_s: 0.0,
+    }
+}
+
 fn other(c: Controller) -> Controller {
     match c {
         Controller::JointPosition => Controller::Osc,
@@ -724,12 +746,7 @@ impl Gate {
                     Some(Stage::Resetting { .. })
                 ) {
                     // Nothing moved yet: end without an episode START.
-                    let report = Episode::invalid_goal_report(&teleop_gate::GoalError::EmptyTask);
-                    let report = EpisodeReport {
-                        outcome: teleop_gate::Outcome::Cancelled,
-                        message: "cancelled by the client during the reset".into(),
-                        ..report
-                    };
+                    let report = cancelled_report("cancelled by the client during the reset");
                     self.finish(report, Phase::Planning);
                 } else {
                     self.feed(Event::Cancel { time_s: now });
@@ -1314,12 +1331,12 @@ impl Gate {
             }
         }
         if now >= self.next_tick_s {
-            self.next_tick_s = (self.next_tick_s + self.tick_period_s).max(now);
+            self.next_tick_s = next_due(self.next_tick_s, self.tick_period_s, now);
             self.feed(Event::Tick { time_s: now });
         }
         self.send_feedback(now);
         if now >= self.next_heartbeat_s {
-            self.next_heartbeat_s = (self.next_heartbeat_s + self.heartbeat_period_s).max(now);
+            self.next_heartbeat_s = next_due(self.next_heartbeat_s, self.heartbeat_period_s, now);
             self.heartbeat(now);
         }
     }
@@ -1404,12 +1421,7 @@ impl Gate {
             log::info!("shutting down: cancelling the running episode");
             self.feed(Event::Cancel { time_s: now });
             if self.run.is_some() {
-                let report = EpisodeReport {
-                    outcome: teleop_gate::Outcome::Cancelled,
-                    message: "the gate shut down".into(),
-                    ..Episode::invalid_goal_report(&teleop_gate::GoalError::EmptyTask)
-                };
-                self.finish(report, Phase::Planning);
+                self.finish(cancelled_report("the gate shut down"), Phase::Planning);
             }
         }
     }
@@ -1505,6 +1517,14 @@ mod tests {
             Startup::Run(c) => c,
             Startup::Help(_) => panic!("no --help"),
         }
+    }
+
+    #[test]
+    fn periodic_jobs_keep_their_period_and_never_run_every_poll() {
+        assert_eq!(next_due(1.0, 0.2, 1.05), 1.2);
+        // Behind (or the first run, or a clock standing at 0): one period from now.
+        assert_eq!(next_due(f64::NEG_INFINITY, 0.2, 0.0), 0.2);
+        assert_eq!(next_due(0.0, 0.2, 5.0), 5.2);
     }
 
     #[test]
