@@ -173,15 +173,8 @@ fn the_scripted_operator_completes_square_by_full_teleop_over_dds() {
         )
         .unwrap();
 
-    // The gate's part: the OSC active before the operator gets the robot.
-    smol::block_on(smol::future::or(
-        async {
-            switch.wait_for_service(node.node()).await;
-        },
-        async {
-            smol::Timer::after(STEP).await;
-        },
-    ));
+    // The gate's part: the OSC active before the operator gets the robot. The request is
+    // resent every 0.5 s until the server (discovered meanwhile) answers.
     let t0 = Instant::now();
     let mut switched = false;
     while !switched && t0.elapsed() < STEP {
@@ -194,7 +187,7 @@ fn the_scripted_operator_completes_square_by_full_teleop_over_dds() {
             })
             .unwrap();
         let sent = Instant::now();
-        while sent.elapsed() < Duration::from_secs(1) && !switched {
+        while sent.elapsed() < Duration::from_millis(500) && !switched {
             if let Ok(Some((rid, resp))) = switch.receive_response() {
                 assert!(rid != id || resp.ok, "{}", resp.message);
                 switched = rid == id;
