@@ -4,7 +4,9 @@
 //! the human segment lengths (to compare with TASKS.md's 19.8 steps for Square).
 //!
 //! `cargo bench -p sim_robot --no-default-features --bench operator_bench -- [--trials N]
-//! [--seed S] [--task NAME]...` — the last line printed is one JSON object.
+//! [--seed S] [--noise 0|1|2] [--task NAME]...` — the last line printed is one JSON object.
+//! With `--noise`, the human sees the object poses with the sim's pose errors, as the node
+//! does on `objects/ground_truth`.
 
 use std::time::Instant;
 
@@ -95,12 +97,20 @@ fn main() {
     let mut trials = 20usize;
     let mut seed0 = 0u64;
     let mut tasks: Vec<String> = Vec::new();
+    let mut noise = NoiseLevel::None;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--trials" => trials = args.next().and_then(|v| v.parse().ok()).unwrap_or(trials),
             "--seed" => seed0 = args.next().and_then(|v| v.parse().ok()).unwrap_or(seed0),
             "--task" => tasks.extend(args.next()),
+            "--noise" => {
+                noise = args
+                    .next()
+                    .and_then(|v| v.parse().ok())
+                    .and_then(NoiseLevel::from_msg)
+                    .unwrap_or(noise)
+            }
             // cargo bench passes --bench.
             _ => {}
         }
@@ -119,6 +129,7 @@ fn main() {
     let model = HumanModel::default();
     println!("scripted operator, default human model: {model:?}");
     println!("supported tasks: {}", SUPPORTED_TASKS.join(", "));
+    println!("pose noise of what the human sees: {noise:?}");
     let started = Instant::now();
     let mut json_tasks = Vec::new();
     for task in &tasks {
@@ -141,7 +152,7 @@ fn main() {
         let mut full = Vec::new();
         for k in 0..if full_supported { trials as u64 } else { 0 } {
             let seed = seed0 + k;
-            let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, NoiseLevel::None)
+            let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, noise)
                 .expect("the task loads");
             let mut human = new_human(seed).expect("supported");
             match run_trial(
@@ -179,9 +190,8 @@ fn main() {
             let mut res = Vec::new();
             for k in 0..trials as u64 {
                 let seed = seed0 + k;
-                let mut sim =
-                    Simulator::new(SimConfig::default(), def.clone(), seed, NoiseLevel::None)
-                        .expect("the task loads");
+                let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, noise)
+                    .expect("the task loads");
                 if let Err(e) = pre_contact(
                     &mut sim,
                     &o,
@@ -235,7 +245,8 @@ fn main() {
     }
     println!("wall time {:.1} s", started.elapsed().as_secs_f64());
     println!(
-        "{{\"bench\": \"operator_bench\", \"trials_per_task\": {trials}, \"seed\": {seed0}, \"control_rate_hz\": 20, \"tasks\": {{{}}}}}",
+        "{{\"bench\": \"operator_bench\", \"trials_per_task\": {trials}, \"seed\": {seed0}, \"noise_level\": {}, \"control_rate_hz\": 20, \"tasks\": {{{}}}}}",
+        noise.to_msg(),
         json_tasks.join(", ")
     );
 }

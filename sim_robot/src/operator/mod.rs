@@ -536,6 +536,14 @@ impl ScriptedOperator {
 
     fn start_hover(&mut self, obs: &Observation) {
         self.new_attempt(self.place_tries, self.model.fumble_offset_m, None);
+        let step_m = self.place_spec().map_or(0.0, |p| p.search_step_m);
+        if self.place_tries >= 2 && step_m > 0.0 {
+            // Feeling around: a sunflower spiral about where the human aims.
+            let n = f64::from(self.place_tries - 1);
+            let r = step_m * n.sqrt();
+            let a = n * std::f64::consts::PI * (3.0 - 5f64.sqrt());
+            self.aim += Vector3::new(r * a.cos(), r * a.sin(), 0.0);
+        }
         self.place_tries += 1;
         if let (Some(p), Some(o), Some(t)) = (
             self.place_spec(),

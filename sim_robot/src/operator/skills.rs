@@ -72,6 +72,10 @@ pub(crate) struct PlaceSpec {
     pub release_dz_m: f64,
     /// Over the target, the object is aligned to within this before going down, m.
     pub align_tolerance_m: f64,
+    /// After two blocked tries the human feels around: try `n` ≥ 1 beyond the second aims
+    /// `search_step_m · √n` off, at the golden angle `n · 137.5°` (a sunflower spiral that
+    /// covers the disc evenly), m. About the clearance; 0 for none.
+    pub search_step_m: f64,
     /// The point of the target frame that the heights above are measured from and that the
     /// object goes over (a site, e.g. the pod holder's axis), m.
     pub anchor_in_target: [f64; 3],
@@ -143,6 +147,7 @@ impl TaskSkills {
                         hover_dz_m: 0.13,
                         release_dz_m: 0.0,
                         align_tolerance_m: 0.003,
+                        search_step_m: 0.004,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
                     },
@@ -160,8 +165,9 @@ impl TaskSkills {
                         final_dz_m: 0.045,
                         clear_dz_m: 0.055,
                         hover_dz_m: 0.075,
-                        release_dz_m: 0.051,
+                        release_dz_m: 0.065,
                         align_tolerance_m: 0.005,
+                        search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
                     },
@@ -173,8 +179,9 @@ impl TaskSkills {
                         final_dz_m: 0.04,
                         clear_dz_m: 0.05,
                         hover_dz_m: 0.07,
-                        release_dz_m: 0.046,
+                        release_dz_m: 0.06,
                         align_tolerance_m: 0.005,
+                        search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
                     },
@@ -209,6 +216,7 @@ impl TaskSkills {
                         release_dz_m: 0.03,
                         // 0.7 mm radial clearance (1.7 mm with the contact tolerance).
                         align_tolerance_m: 0.0005,
+                        search_step_m: 0.0008,
                         anchor_in_target: [-0.045, 0.0, 0.12],
                         // The lid (hinge at (-0.01, 0, 0.158), open at 120 deg, leaning back over
                         // the column): over it, down behind it, push it forward past the point
@@ -249,6 +257,7 @@ impl TaskSkills {
                         hover_dz_m: 0.09,
                         release_dz_m: 0.04,
                         align_tolerance_m: 0.002,
+                        search_step_m: 0.003,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
                     },
@@ -282,6 +291,7 @@ impl TaskSkills {
                         hover_dz_m: 0.19,
                         release_dz_m: 0.022,
                         align_tolerance_m: 0.001,
+                        search_step_m: 0.0015,
                         anchor_in_target: [0.0, 0.045, 0.17],
                         lid_push_path_in_target: &[],
                     },

@@ -53,7 +53,8 @@ pub enum TrialError {
     },
 }
 
-/// What the human sees of `sim` now (true poses, base frame).
+/// What the human sees of `sim` now, in the base frame: the object poses as the node publishes
+/// them on `objects/ground_truth` (with the episode's pose errors, if its noise level has any).
 pub fn observe(sim: &Simulator) -> Result<Observation, SimError> {
     let status = sim.task_status()?;
     let js = sim.joint_state();
@@ -62,7 +63,7 @@ pub fn observe(sim: &Simulator) -> Result<Observation, SimError> {
         ee_pose: sim.ee_pose_in_base(),
         gripper_opening_m: js.position[7] + js.position[8],
         objects: sim
-            .objects(false)
+            .objects(true)
             .into_iter()
             .map(|o| (o.name, o.pose_in_base))
             .collect(),
