@@ -26,6 +26,13 @@ fn nonzero(
     l.x != 0.0 || l.y != 0.0 || l.z != 0.0
 }
 
+/// Whether the HUMAN segment of episode `id` has started (the gate holds the operator).
+fn human_started(p: &Peer, id: &str) -> bool {
+    p.segment_log.iter().any(|(_, s)| {
+        s.episode_id == id && s.kind == msg::Segment::HUMAN && s.event == msg::Segment::START
+    })
+}
+
 #[test]
 fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_bad_input() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
@@ -285,7 +292,7 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
     g.record = false;
     let id = peer.send_goal(g);
     peer.wait_until("HUMAN in the second episode", STEP, |p| {
-        p.enqueues.len() == 2 && p.phase() == Some(msg::RobotStatus::HUMAN)
+        human_started(p, "robot_0/0001")
     });
     peer.pump_for(Duration::from_millis(200), Duration::from_millis(20), |p| {
         p.operator_twist([0.0, 0.0, 0.03], [0.0; 3])
@@ -312,11 +319,46 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
     });
     assert!(peer.active.is_empty(), "the operator is free again");
 
+    // FULL_TELEOP (the conventional baseline): no plan, the operator is asked for `full_teleop`
+    // at once; "done" without the goal is a HUMAN_FAILURE.
+    let plans_before = peer.plan_requests.len();
+    let id = peer.send_goal(goal("square", RunEpisodeGoal::FULL_TELEOP, 60.0));
+    peer.wait_until("HUMAN in the FULL_TELEOP episode", STEP, |p| {
+        human_started(p, "robot_0/0002")
+    });
+    let enq = &peer.enqueues[2].1;
+    assert_eq!(
+        (enq.action.as_str(), enq.action_args.as_slice()),
+        ("full_teleop", ["square".to_string()].as_slice())
+    );
+    peer.wait_until("a heartbeat needing full_teleop", STEP, |p| {
+        p.heartbeat
+            .as_ref()
+            .is_some_and(|h| h.phase == msg::RobotStatus::HUMAN && h.needed_action == "full_teleop")
+    });
+    peer.segment_done();
+    let (_, result) = peer.result(id, STEP);
+    assert_eq!(
+        result.outcome,
+        RunEpisodeResult::HUMAN_FAILURE,
+        "{}",
+        result.message
+    );
+    assert_eq!((result.human_segments, result.tamp_segments), (1, 0));
+    assert_eq!(
+        peer.plan_requests.len(),
+        plans_before,
+        "FULL_TELEOP does not plan"
+    );
+    peer.wait_until("the release after FULL_TELEOP", STEP, |p| {
+        p.releases.len() == 3
+    });
+
     // The robot's simulator dies mid-human-segment: ROBOT_LOST, the operator is released and
     // the heartbeat says LOST.
     let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 60.0));
     peer.wait_until("HUMAN in the third episode", STEP, |p| {
-        p.enqueues.len() == 3 && p.phase() == Some(msg::RobotStatus::HUMAN)
+        human_started(p, "robot_0/0003")
     });
     drop(procs.take("sim_robot")); // SIGKILL
     let killed = Instant::now();
@@ -334,7 +376,7 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
         "ROBOT_LOST after {lost_after:?}"
     );
     peer.wait_until("the release after the loss", STEP, |p| {
-        p.releases.len() == 3
+        p.releases.len() == 4
     });
     peer.wait_until("a LOST heartbeat", STEP, |p| {
         p.phase() == Some(msg::RobotStatus::LOST)
@@ -385,6 +427,7 @@ fn with_use_sim_time_the_gate_measures_in_simulated_time() {
     peer.wait_until("an IDLE heartbeat", STEP, |p| {
         p.phase() == Some(msg::RobotStatus::IDLE)
     });
+    peer.wait_until("joint_states", STEP, |p| p.arm_rad.len() == 7);
     let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 60.0));
     peer.wait_until("HUMAN", STEP, |p| {
         p.phase() == Some(msg::RobotStatus::HUMAN)

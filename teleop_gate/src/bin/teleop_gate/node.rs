@@ -23,7 +23,7 @@ use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use hitl_core::panda::ARM_JOINTS;
@@ -338,10 +338,11 @@ struct Sensed {
 enum Stage {
     /// Waiting for the `reset` answer. The request is sent again every [`RESET_RESEND_S`]
     /// (a request sent before the client matched the server is lost; a reset is idempotent).
+    /// Wall-clock times: a simulated clock stands still while the simulator is not there.
     Resetting {
         requests: Vec<ros2_client::service::request_id::RmwRequestId>,
-        since_s: f64,
-        sent_s: f64,
+        since: Instant,
+        sent: Instant,
     },
     /// Reset done at `since_s`; observations count once the sim reports the new episode.
     Active { since_s: f64, observed: bool },
@@ -681,8 +682,8 @@ impl Gate {
                 id: episode_id,
                 stage: Stage::Resetting {
                     requests: vec![request],
-                    since_s: now,
-                    sent_s: now,
+                    since: Instant::now(),
+                    sent: Instant::now(),
                 },
                 plan_request: None,
                 plan_msgs: Vec::new(),
@@ -968,6 +969,15 @@ impl Gate {
             since_s: now,
             observed: false,
         };
+        // The episode's clock starts now: the time limit and the robot timeout count from the
+        // reset (with use_sim_time the clock may even have jumped from 0 meanwhile).
+        match Episode::new(run.episode.goal().clone(), self.config.clone(), now) {
+            Ok(e) => {
+                run.last_phase = e.phase();
+                run.episode = e;
+            }
+            Err(e) => log::error!("restarting the episode at the reset: {e}"),
+        }
         let event = msg::EpisodeEvent {
             header,
             event: msg::EpisodeEvent::START,
@@ -1286,7 +1296,9 @@ impl Gate {
     fn on_timers(&mut self, now: f64) {
         if let Some(run) = &self.run {
             match run.stage {
-                Stage::Resetting { since_s, .. } if now - since_s > self.reset_timeout_s => {
+                Stage::Resetting { since, .. }
+                    if since.elapsed().as_secs_f64() > self.reset_timeout_s =>
+                {
                     let goal_id = run.goal_id;
                     self.run = None;
                     let result = RunEpisodeResult {
@@ -1308,20 +1320,17 @@ impl Gate {
                         self.feed(Event::RobotLost { time_s: now });
                     }
                 }
-                Stage::Resetting { sent_s, .. } if now - sent_s > RESET_RESEND_S => {
+                Stage::Resetting { sent, .. } if sent.elapsed().as_secs_f64() > RESET_RESEND_S => {
                     let req = self.reset_request(&run.goal);
                     match self.io.reset.send_request(req) {
                         Ok(r) => {
                             if let Some(Running {
-                                stage:
-                                    Stage::Resetting {
-                                        requests, sent_s, ..
-                                    },
+                                stage: Stage::Resetting { requests, sent, .. },
                                 ..
                             }) = &mut self.run
                             {
                                 requests.push(r);
-                                *sent_s = now;
+                                *sent = Instant::now();
                             }
                         }
                         Err(e) => log::warn!("resending reset: {e:?}"),
@@ -1488,8 +1497,8 @@ fn run() -> Result<ExitCode> {
     }
     gate.shutdown();
     // Let the last commands, the release and the result leave before the participant closes.
-    let flush_until = std::time::Instant::now() + Duration::from_millis(200);
-    while std::time::Instant::now() < flush_until {
+    let flush_until = Instant::now() + Duration::from_millis(200);
+    while Instant::now() < flush_until {
         gate.poll_action();
         std::thread::sleep(POLL_PERIOD);
     }
