@@ -114,6 +114,7 @@ fn main() -> Result<()> {
                     "search_ms": plan.search_time_s * 1e3,
                     "stream_ms": plan.stream_time_s * 1e3,
                     "message": plan.message,
+                    "streams": plan.stream_counts.iter().map(|(k, (c, f))| (k.clone(), json!([c, f]))).collect::<serde_json::Map<_, _>>(),
                     "plan": names,
                 })
             );

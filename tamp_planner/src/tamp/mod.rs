@@ -185,6 +185,8 @@ pub struct TaskPlan {
     pub stream_evaluations: u32,
     /// The documented default constraints were used (no learned file).
     pub used_default_constraints: bool,
+    /// Calls and failures per stream.
+    pub stream_counts: BTreeMap<String, (u32, u32)>,
     /// The symbolic solution (for validation), when solved.
     pub solution: Option<Solution<Value>>,
     /// The generated problem.
@@ -730,6 +732,7 @@ impl TampPlanner {
             iterations: 0,
             stream_evaluations: 0,
             used_default_constraints,
+            stream_counts: ev.counts.clone(),
             solution: None,
             problem: problem.clone(),
             problem_text: text,

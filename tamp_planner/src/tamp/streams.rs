@@ -33,10 +33,12 @@ pub const RECHECK_RESOLUTION_RAD: f64 = 1.0 / 64.0;
 pub const MAX_APPROACH_RAD: f64 = 1.0;
 /// Largest deviation of the approach's joint-space midpoint from the Cartesian line, metres.
 pub const MAX_APPROACH_DEVIATION_M: f64 = 0.01;
-/// Sphere cover tolerance of a held object, metres.
-pub const HELD_COVER_M: f64 = 0.004;
+/// Sphere cover tolerances tried for a held object, finest first, metres: the first whose
+/// cover fits in [`HELD_MAX_SPHERES`] is used (a 2 cm nut handle fits at 4 mm, a 4.9 cm pod
+/// needs 8 mm).
+pub const HELD_COVER_M: [f64; 5] = [0.004, 0.006, 0.008, 0.012, 0.016];
 /// Most spheres in a held object's cover.
-pub const HELD_MAX_SPHERES: usize = 1024;
+pub const HELD_MAX_SPHERES: usize = 512;
 /// Wall-clock cap of one motion-planning call, seconds.
 pub const MOTION_TIMEOUT_S: f64 = 0.25;
 /// Cosine below which a grasp's approach counts as top-down (approach z < −0.7: within
@@ -167,6 +169,8 @@ pub(crate) struct Streams<'a> {
     without_worlds: HashMap<String, Arc<CollisionWorld>>,
     grasp_cache: HashMap<String, Vec<(Pose, f64)>>,
     open_config: Vec<f64>,
+    /// Calls and failures per stream.
+    pub counts: std::collections::BTreeMap<String, (u32, u32)>,
 }
 
 impl<'a> Streams<'a> {
@@ -195,6 +199,7 @@ impl<'a> Streams<'a> {
             without_worlds: HashMap::new(),
             grasp_cache: HashMap::new(),
             open_config,
+            counts: std::collections::BTreeMap::new(),
         }
     }
 
@@ -504,8 +509,10 @@ impl<'a> Streams<'a> {
     fn pre_attach_kinematics(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
         let g = self.grasp(&call.inputs[1])?;
         let p = self.pose(&call.inputs[2])?;
+        // A learned grasp goes with the approach of its own demonstration. The defaults are
+        // every (pre-attach, grasp) pair, so any two of their halves make an entry.
         if let (Some(a), Some(b)) = (g.entry, p.entry) {
-            if a != b {
+            if a != b && !self.constraints.is_default() {
                 return None;
             }
         }
@@ -680,16 +687,23 @@ pub fn held_world(
             .ok()?
         }
     };
-    w.attach(
-        id,
-        panda::TCP_LINK,
-        g.tcp_t_obj,
-        &TOUCH_LINKS,
-        HELD_COVER_M,
-        HELD_MAX_SPHERES,
-    )
-    .ok()?;
-    Some(w)
+    for tol in HELD_COVER_M {
+        let mut attached = w.clone();
+        if attached
+            .attach(
+                id,
+                panda::TCP_LINK,
+                g.tcp_t_obj,
+                &TOUCH_LINKS,
+                tol,
+                HELD_MAX_SPHERES,
+            )
+            .is_ok()
+        {
+            return Some(attached);
+        }
+    }
+    None
 }
 
 impl StreamEvaluator for Streams<'_> {
@@ -711,6 +725,11 @@ impl StreamEvaluator for Streams<'_> {
             "test-safe" => self.test_safe(call),
             _ => None,
         };
+        let c = self.counts.entry(call.stream.to_string()).or_default();
+        c.0 += 1;
+        if out.is_none() {
+            c.1 += 1;
+        }
         match out {
             Some(v) => StreamResult::Success(v),
             None => StreamResult::Failure,
