@@ -292,6 +292,8 @@ pub fn demo_episode(
         ..Segment::default()
     };
     send(&mut w, name(1), cdr::encode(&segment(Segment::START))?)?;
+    // The segment's START too, so the data below is logged after it.
+    w.wait_acknowledged(timeout);
     for k in 0..n {
         let t = now_ns();
         send(&mut w, name(2), synthetic::joint_state(t, k))?;
@@ -332,6 +334,8 @@ pub fn demo_episode(
             .finish();
         send(&mut w, name(6), grip)?;
         send(&mut w, name(7), synthetic::image(t, k, 84, 84))?;
+        // Steps 10 ms apart, as a robot publishes them (its streams interleave in time).
+        std::thread::sleep(Duration::from_millis(10));
     }
     send(&mut w, name(8), synthetic::point_cloud(now_ns(), 0, 64, 48))?;
     send(&mut w, name(1), cdr::encode(&segment(Segment::END))?)?;

@@ -15,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
@@ -323,3 +324,20 @@ def test_recorded_episode_reads_in_rosbags(bins: Path, tmp_path: Path) -> None:
     assert custom['operator'] == 'scripted'
     assert custom['outcome'] == 'SUCCESS'
     assert custom['robot'] == 'robot_3'
+    # The recorded bag exports: one demo (its HUMAN segment), images as uint8 HWC.
+    import importlib.util
+
+    import h5py
+
+    spec = importlib.util.spec_from_file_location('export_robomimic', ROOT / 'bags' / 'scripts' / 'export_robomimic.py')
+    exporter = importlib.util.module_from_spec(spec)
+    sys.modules['export_robomimic'] = exporter
+    spec.loader.exec_module(exporter)
+    summary = exporter.export([bag], tmp_path / 'demos.hdf5', 'square')
+    assert summary['demos'] == 1, summary
+    with h5py.File(tmp_path / 'demos.hdf5', 'r') as f:
+        g = f['data/demo_0']
+        n = g.attrs['num_samples']
+        assert g['actions'].shape == (n, 7)
+        assert g['obs/agentview_image'].dtype == np.uint8
+        assert g['obs/agentview_image'].shape == (n, 84, 84, 3)

@@ -154,11 +154,16 @@ fn on_episode_event(
             split(j, Timed::new(c));
         }
     }
-    for (j, c) in before {
+    // Log times follow the same order: what was published before the event is logged no
+    // later than it, what came after no earlier.
+    let event_log_ns = event.log_time_ns;
+    for (j, mut c) in before {
+        c.log_time_ns = c.log_time_ns.min(event_log_ns);
         record(recorder, j, c)?;
     }
     record(recorder, index, event)?;
-    for (j, c) in after {
+    for (j, mut c) in after {
+        c.log_time_ns = c.log_time_ns.max(event_log_ns);
         record(recorder, j, c)?;
     }
     Ok(())
