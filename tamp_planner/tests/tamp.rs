@@ -1,0 +1,309 @@
+//! Whole-task planning from observed states (library, no DDS): plans for several tasks,
+//! validated; learned constraints files and their errors; invalid requests; goals that hold.
+
+use hitl_core::se3::Pose;
+use nalgebra::Translation3;
+use tamp_planner::tamp::constraints::{
+    default_constraints, load_constraints, parse_constraints, ConstraintSource, ConstraintsError,
+};
+use tamp_planner::tamp::validate::validate_plan;
+use tamp_planner::tamp::{
+    Observation, PlanOptions, PlanStatus, RequestError, TampPlanner, TaskPlan, Value,
+};
+use tamp_symbolic::Arg;
+
+fn initial(planner: &TampPlanner, task: &str, seed: u64) -> Observation {
+    let t = planner.task(task).unwrap();
+    Observation::from_initial_state(&t, &t.sample_initial_state(seed).unwrap())
+}
+
+fn plan(planner: &TampPlanner, task: &str, obs: &Observation, seed: u64) -> TaskPlan {
+    planner
+        .plan(
+            task,
+            obs,
+            &PlanOptions {
+                seed,
+                time_budget_s: 5.0,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap()
+}
+
+fn solved_and_valid(task: &str, seed: u64) -> TaskPlan {
+    let planner = TampPlanner::new(None).unwrap();
+    let obs = initial(&planner, task, seed);
+    let p = plan(&planner, task, &obs, seed);
+    assert_eq!(
+        p.status,
+        PlanStatus::Solved,
+        "{task} seed {seed}: {}",
+        p.message
+    );
+    let t = planner.task(task).unwrap();
+    validate_plan(&planner, &t, &obs, &p).unwrap_or_else(|e| panic!("{task} seed {seed}: {e}"));
+    p
+}
+
+#[test]
+fn square_plans_pick_carry_and_hand_over_at_attach() {
+    let p = solved_and_valid("square", 2);
+    let names: Vec<&str> = p.steps.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["move", "pick", "move-holding", "attach"]);
+    let attach = &p.steps[3];
+    assert!(attach.is_human && attach.replan_after && attach.trajectory.is_none());
+    assert!(attach.effects.iter().any(|l| l.positive
+        && l.predicate == "Attached"
+        && l.args == ["square_nut", "square_peg"]));
+    // Trajectories: 7 arm joints, 20 Hz, continuous from one action to the next.
+    let t1 = p.steps[0].trajectory.as_ref().unwrap();
+    let t2 = p.steps[2].trajectory.as_ref().unwrap();
+    assert_eq!(t1.joint_names, hitl_core::panda::ARM_JOINTS);
+    assert_eq!(t1.points[0].positions, hitl_core::panda::READY);
+    assert!((t1.points[1].time_from_start_s - 0.05).abs() < 1e-9);
+    assert_eq!(t1.points.last().unwrap().positions, t2.points[0].positions);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_plan() {
+    let planner = TampPlanner::new(None).unwrap();
+    let obs = initial(&planner, "square", 4);
+    let a = plan(&planner, "square", &obs, 9);
+    let b = plan(&planner, "square", &obs, 9);
+    assert_eq!(a.steps, b.steps);
+}
+
+#[test]
+fn stack_three_plans_both_attaches_and_defers_after_the_first() {
+    let p = solved_and_valid("stack_three", 1);
+    let human: Vec<usize> = (0..p.steps.len())
+        .filter(|&i| p.steps[i].is_human)
+        .collect();
+    assert_eq!(human.len(), 2);
+    // The move out of the first human outcome is deferred (not planned).
+    let after = &p.steps[human[0] + 1];
+    assert!(after.deferred && after.trajectory.is_none(), "{after:?}");
+}
+
+#[test]
+fn coffee_and_square_broad_plans_are_valid() {
+    solved_and_valid("coffee", 1);
+    solved_and_valid("square_broad", 1);
+}
+
+#[test]
+fn a_goal_that_holds_needs_no_plan() {
+    let planner = TampPlanner::new(None).unwrap();
+    let mut obs = initial(&planner, "square", 0);
+    obs.attached = vec![("square_nut".into(), "square_peg".into())];
+    let p = plan(&planner, "square", &obs, 0);
+    assert_eq!(p.status, PlanStatus::GoalAlreadySatisfied, "{}", p.message);
+    assert!(p.steps.is_empty());
+}
+
+#[test]
+fn invalid_requests_say_what_is_wrong() {
+    let planner = TampPlanner::new(None).unwrap();
+    let good = initial(&planner, "square", 0);
+    let opts = PlanOptions::default();
+    let err = |task: &str, obs: &Observation| -> RequestError {
+        planner.plan(task, obs, &opts).expect_err("rejected")
+    };
+    assert!(matches!(
+        err("nope", &good),
+        RequestError::UnknownTask { .. }
+    ));
+    let mut o = good.clone();
+    o.arm_q[1] = f64::NAN;
+    assert!(err("square", &o)
+        .to_string()
+        .contains("panda_joint2 is not finite"));
+    let mut o = good.clone();
+    o.arm_q[3] = 0.3;
+    assert!(matches!(
+        err("square", &o),
+        RequestError::OutOfLimits { .. }
+    ));
+    let mut o = good.clone();
+    o.objects.insert("ghost".into(), Pose::identity());
+    assert!(err("square", &o)
+        .to_string()
+        .contains("no object \"ghost\""));
+    let mut o = good.clone();
+    o.objects.remove("square_nut");
+    assert!(matches!(
+        err("square", &o),
+        RequestError::MissingObject { .. }
+    ));
+    let mut o = good.clone();
+    o.attached = vec![("square_nut".into(), "round_peg".into())];
+    assert!(matches!(
+        err("square", &o),
+        RequestError::BadAttached { .. }
+    ));
+    // The nut where the hand is: the state is in collision, named.
+    let mut o = good.clone();
+    let tcp = planner.motion().panda.arm.forward(&o.arm_q).unwrap();
+    o.objects.insert(
+        "square_nut".into(),
+        tcp * Translation3::new(0.0, 0.0, -0.05),
+    );
+    let e = err("square", &o);
+    assert!(matches!(e, RequestError::InCollision { .. }), "{e}");
+    assert!(e.to_string().contains("square_nut"), "{e}");
+    // Bad options.
+    let bad = PlanOptions {
+        time_budget_s: -1.0,
+        ..PlanOptions::default()
+    };
+    assert!(matches!(
+        planner.plan("square", &good, &bad),
+        Err(RequestError::BadOption { .. })
+    ));
+}
+
+fn file_from_defaults(k: usize) -> String {
+    let task = hitl_core::task::builtin("square").unwrap().unwrap();
+    let e = &default_constraints(&task).actions[0].entries[k];
+    let pose = |p: &Pose| {
+        let t = p.translation.vector;
+        let q = p.rotation.coords;
+        format!(
+            "{{\"position\": [{}, {}, {}], \"quaternion_xyzw\": [{}, {}, {}, {}]}}",
+            t.x, t.y, t.z, q.x, q.y, q.z, q.w
+        )
+    };
+    format!(
+        r#"{{"format": "hitl-tamp-constraints/v1", "task": "square", "delta_m": 0.05,
+  "actions": [{{"action": "attach", "object": "square_nut", "target": "square_peg",
+    "pre_attach": [{}], "attach_grasp": [{}],
+    "demos": [{{"bag": "out/square/robot_0/robot_0-0003", "segment_index": 1, "step": 412}}]}}]}}"#,
+        pose(&e.pre_attach),
+        pose(&e.attach_grasp)
+    )
+}
+
+#[test]
+fn a_learned_constraints_file_is_used_and_said_so() {
+    let dir = std::env::temp_dir().join(format!("tamp_constraints_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let task = hitl_core::task::builtin("square").unwrap().unwrap();
+    // No file: the defaults.
+    let c = load_constraints(Some(&dir), &task).unwrap();
+    assert_eq!(c.source, ConstraintSource::Defaults);
+    // One demonstrated entry (a default one that is reachable from seed 0's state).
+    let planner0 = TampPlanner::new(None).unwrap();
+    let obs = initial(&planner0, "square", 0);
+    let reference = plan(&planner0, "square", &obs, 0);
+    let sol = reference.solution.as_ref().unwrap();
+    let (
+        Arg::Value {
+            value: Value::Pose(pre),
+            ..
+        },
+        Arg::Value {
+            value: Value::Grasp(g),
+            ..
+        },
+    ) = (&sol.actions[3].args[2], &sol.actions[3].args[1])
+    else {
+        panic!("attach args")
+    };
+    // The entry whose halves the reference plan used (defaults pair freely, so pick the
+    // entry with its grasp and its pre-attach pose).
+    let peg = planner0.scene(&task, &obs).unwrap().poses["square_peg"];
+    let entries = &default_constraints(&task).actions[0].entries;
+    let k = (0..entries.len())
+        .find(|&i| {
+            let d = hitl_core::se3::pose_distance(&(peg * entries[i].pre_attach), &pre.pose);
+            entries[i].attach_grasp == g.tcp_t_obj && d.position_m < 1e-9 && d.angle_rad < 1e-9
+        })
+        .expect("the reference plan's pre-attach and grasp make a default entry");
+    std::fs::write(dir.join("square.json"), file_from_defaults(k)).unwrap();
+    let c = load_constraints(Some(&dir), &task).unwrap();
+    assert!(matches!(c.source, ConstraintSource::File(_)));
+    assert_eq!(c.actions[0].entries.len(), 1);
+    assert!((c.actions[0].entries[0].finger_m - 0.01).abs() < 1e-9);
+    let planner = TampPlanner::new(Some(dir.clone())).unwrap();
+    let p = plan(&planner, "square", &obs, 0);
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(!p.used_default_constraints);
+    assert_eq!(p.status, PlanStatus::Solved, "{}", p.message);
+    validate_plan(&planner, &task, &obs, &p).unwrap();
+    let sol = p.solution.as_ref().unwrap();
+    let Arg::Value {
+        value: Value::Pose(pa),
+        ..
+    } = &sol.actions.last().unwrap().args[2]
+    else {
+        panic!("pre-attach")
+    };
+    let d = hitl_core::se3::pose_distance(&(peg * c.actions[0].entries[0].pre_attach), &pa.pose);
+    assert!(
+        d.position_m < 1e-6 && d.angle_rad < 1e-6,
+        "the demonstrated pre-attach pose"
+    );
+}
+
+#[test]
+fn bad_constraints_files_name_the_field() {
+    let task = hitl_core::task::builtin("square").unwrap().unwrap();
+    let good = file_from_defaults(0);
+    assert!(parse_constraints(&good, "c.json", &task).is_ok());
+    let cases = [
+        (good.replace("constraints/v1", "constraints/v2"), "format"),
+        (
+            good.replace("\"task\": \"square\"", "\"task\": \"coffee\""),
+            "task",
+        ),
+        (
+            good.replace("\"object\": \"square_nut\"", "\"object\": \"bolt\""),
+            "actions[0].object",
+        ),
+        (
+            good.replace(
+                "\"pre_attach\": [",
+                "\"pre_attach\": [{\"position\": [0, 0, 0.1], \"quaternion_xyzw\": [0, 0, 0, 1]}, ",
+            ),
+            "actions[0].attach_grasp",
+        ),
+        (
+            good.replace(
+                "\"attach_grasp\": [{",
+                "\"attach_grasp\": [{\"x\": 1}], \"unused\": [{",
+            ),
+            "actions[0].attach_grasp[0]",
+        ),
+        (
+            good.replace("\"actions\": [{", "\"actions\": [], \"old\": [{"),
+            "actions",
+        ),
+    ];
+    for (text, field) in cases {
+        match parse_constraints(&text, "c.json", &task) {
+            Err(ConstraintsError::Field {
+                field: f, origin, ..
+            }) => {
+                assert_eq!(origin, "c.json");
+                assert!(f.starts_with(field), "{f} vs {field}");
+            }
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+    // A non-unit quaternion.
+    let text = r#"{"format": "hitl-tamp-constraints/v1", "task": "square", "delta_m": 0.05, "actions": [
+      {"action": "attach", "object": "square_nut", "target": "square_peg",
+       "pre_attach": [{"position": [0, 0, 0.2], "quaternion_xyzw": [0, 0, 0, 0.9]}],
+       "attach_grasp": [{"position": [0, 0, 0], "quaternion_xyzw": [1, 0, 0, 0]}]}]}"#;
+    let e = parse_constraints(text, "c.json", &task).unwrap_err();
+    assert!(
+        e.to_string().contains("pre_attach[0]") && e.to_string().contains("norm"),
+        "{e}"
+    );
+    // Not JSON: line and column.
+    match parse_constraints("{\n  \"format\": ,\n}", "c.json", &task) {
+        Err(ConstraintsError::Json { line: 2, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+}
