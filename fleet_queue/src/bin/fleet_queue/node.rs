@@ -224,7 +224,16 @@ fn run() -> Result<ExitCode> {
                         }
                     }
                 },
-                _ = expire_tick.next() => fleet.expire(now_s()),
+                _ = expire_tick.next() => {
+                    // Heartbeats that arrived while this process was not scheduled count first:
+                    // a starved queue must not drop robots whose heartbeats wait in its reader.
+                    while let Ok(Some((m, _))) = heartbeat.take() {
+                        if let Err(e) = fleet.heartbeat(m, now_s()) {
+                            log::warn!("{e}");
+                        }
+                    }
+                    fleet.expire(now_s());
+                }
                 _ = status_tick.next() => {
                     publish_now = true;
                     if unrouted > 0 {
