@@ -162,7 +162,7 @@ fn the_scripted_operator_completes_square_by_full_teleop_over_dds() {
         .create_subscription(
             "/operator/segment_done",
             ty("std_msgs", "Empty"),
-            &qos::event(),
+            &qos::command(),
         )
         .unwrap();
     let switch: Client<SwitchControllerRequest, SwitchControllerResponse> = node

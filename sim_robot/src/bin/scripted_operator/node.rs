@@ -459,7 +459,8 @@ fn run() -> Result<ExitCode> {
         done: node.create_publisher(
             "/operator/segment_done",
             ty("std_msgs", "Empty"),
-            &qos::event(),
+            // As the fleet queue subscribes (volatile: a late joiner gets no stale "done").
+            &command,
         )?,
     };
     log::info!(
