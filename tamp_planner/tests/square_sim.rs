@@ -152,7 +152,12 @@ fn run_square(seed: u64) {
         )
         .unwrap();
     assert_eq!(replan.status, PlanStatus::Solved, "{}", replan.message);
-    assert!(replan.steps.iter().any(|s| s.is_human));
+    // The held grasp is an attach grasp: no re-grasp, at most a short carry, then the human.
+    let names: Vec<&str> = replan.steps.iter().map(|s| s.name.as_str()).collect();
+    assert!(
+        names == ["attach"] || names == ["move-holding", "attach"],
+        "{names:?}"
+    );
 }
 
 #[test]

@@ -47,6 +47,11 @@ pub const LIMIT_TOLERANCE: f64 = 1e-3;
 /// (the simulator allows 1 mm contact; estimates are noisier).
 pub const STATE_PENETRATION_TOLERANCE_M: f64 = 0.002;
 
+/// A held grasp within this distance of an attach grasp of the constraints counts as one, m.
+pub const HELD_GRASP_MATCH_M: f64 = 0.01;
+/// A held grasp within this angle of an attach grasp of the constraints counts as one, rad.
+pub const HELD_GRASP_MATCH_RAD: f64 = 0.1;
+
 /// An object held in the hand.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeldObject {
@@ -658,7 +663,15 @@ impl TampPlanner {
         let task = self.task(task_name)?;
         let scene = self.scene(&task, obs)?;
         let constraints = load_constraints(self.constraints_dir.as_deref(), &task)?;
-        let text = problem::problem_text(&task, obs);
+        let held_attach_grasp = obs.held.as_ref().is_some_and(|h| {
+            constraints.for_object(&h.object).is_some_and(|ac| {
+                ac.entries.iter().any(|e| {
+                    let d = hitl_core::se3::pose_distance(&e.attach_grasp, &h.grasp);
+                    d.position_m < HELD_GRASP_MATCH_M && d.angle_rad < HELD_GRASP_MATCH_RAD
+                })
+            })
+        });
+        let text = problem::problem_text(&task, obs, held_attach_grasp);
         let problem = parse_problem(&format!("<{} request>", task.name), &text, &self.domain)
             .map_err(|e| RequestError::Setup {
                 task: task.name.clone(),

@@ -36,8 +36,10 @@ pub fn anchored(task: &TaskDef, attached: &[(String, String)]) -> Vec<String> {
     out
 }
 
-/// The problem text for `task` in `obs` (validated before).
-pub fn problem_text(task: &TaskDef, obs: &Observation) -> String {
+/// The problem text for `task` in `obs` (validated before). `held_attach_grasp`: the held
+/// grasp is one of the object's attach grasps (so the human can attach from it without a
+/// re-grasp).
+pub fn problem_text(task: &TaskDef, obs: &Observation, held_attach_grasp: bool) -> String {
     let anchored = anchored(task, &obs.attached);
     let held = obs.held.as_ref().map(|h| h.object.as_str());
     let movables: Vec<&str> = task
@@ -87,6 +89,9 @@ pub fn problem_text(task: &TaskDef, obs: &Observation) -> String {
         if Some(*m) == held {
             let g = grasp_name(m);
             let _ = write!(s, " (Grasp {m} {g}) (AtGrasp {m} {g})");
+            if held_attach_grasp {
+                let _ = write!(s, " (AttachGrasp {m} {g})");
+            }
         } else {
             let p = pose_name(m);
             let _ = write!(s, " (Pose {m} {p}) (AtPose {m} {p})");
