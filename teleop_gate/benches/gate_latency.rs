@@ -88,6 +88,7 @@ fn main() {
         &[],
     );
     let mut peer = Peer::new(ROBOT);
+    peer.poll = Duration::from_micros(100);
     peer.grant_on_enqueue = true;
     peer.plan_replies = (0..=cycles)
         .map(|i| PlanReply::MoveThenAttach {
@@ -145,7 +146,8 @@ fn main() {
             sent.push((z, Instant::now()));
             peer.pump_for(Duration::from_millis(10), Duration::from_secs(1), |_| {});
         }
-        peer.pump_for(Duration::from_millis(50), Duration::from_secs(1), |_| {});
+        // Late ones (load spikes) still count if they come within 200 ms.
+        peer.pump_for(Duration::from_millis(200), Duration::from_secs(1), |_| {});
         for (z, at) in sent {
             match peer.osc_cmds.iter().find(|(_, m)| m.twist.angular.z == z) {
                 Some((got, _)) => twist.push(got.saturating_duration_since(at)),
@@ -175,13 +177,13 @@ fn main() {
         percentile_ms(&switch_osc, 0.99)
     );
     println!(
-        "teleop twist -> osc_controller command: median {:.3} ms, p99 {:.3} ms over {} twists ({lost} not forwarded)",
+        "teleop twist -> osc_controller command: median {:.3} ms, p99 {:.3} ms over {} twists ({lost} not seen within 200 ms)",
         percentile_ms(&twist, 0.5),
         percentile_ms(&twist, 0.99),
         twist.len()
     );
     println!(
-        "{{\"bench\": \"teleop_gate_latency\", \"cycles\": {cycles}, \"tamp_end_to_human_start\": {}, \"tamp_end_to_first_osc_command\": {}, \"twist_to_osc_command\": {}, \"twists_not_forwarded\": {lost}}}",
+        "{{\"bench\": \"teleop_gate_latency\", \"cycles\": {cycles}, \"tamp_end_to_human_start\": {}, \"tamp_end_to_first_osc_command\": {}, \"twist_to_osc_command\": {}, \"twists_not_seen_within_200ms\": {lost}}}",
         stats(&switch_segment),
         stats(&switch_osc),
         stats(&twist)

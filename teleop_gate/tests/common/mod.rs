@@ -164,6 +164,8 @@ pub struct Peer {
     /// Latest heartbeat of the robot.
     pub heartbeat: Option<msg::RobotStatus>,
     next_status: Instant,
+    /// Sleep between two pumps in the waits (1 ms; the bench polls faster to measure finer).
+    pub poll: Duration,
 }
 
 /// The longest a single wait may take.
@@ -290,6 +292,7 @@ impl Peer {
             episode_log: Vec::new(),
             heartbeat: None,
             next_status: Instant::now(),
+            poll: Duration::from_millis(1),
         }
     }
 
@@ -411,7 +414,7 @@ impl Peer {
                 return;
             }
             assert!(t0.elapsed() < timeout, "no {what} within {timeout:?}");
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(self.poll);
         }
     }
 
@@ -425,7 +428,7 @@ impl Peer {
                 next += period;
             }
             self.pump();
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(self.poll);
         }
     }
 
@@ -472,7 +475,7 @@ impl Peer {
                 return id;
             }
             assert!(t0.elapsed() < STEP, "no goal response within {STEP:?}");
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(self.poll);
         }
     }
 
@@ -486,7 +489,7 @@ impl Peer {
                 return r;
             }
             assert!(t0.elapsed() < timeout, "no result within {timeout:?}");
-            std::thread::sleep(Duration::from_millis(1));
+            std::thread::sleep(self.poll);
         }
     }
 

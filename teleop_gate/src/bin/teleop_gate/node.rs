@@ -55,8 +55,11 @@ use teleop_gate::{
     Phase, SafetyConfig, SegmentKind, Source, Twist, WorkspaceBox,
 };
 
-/// How often the loop polls its inputs. Twist forwarding latency is at most this plus DDS.
+/// How often the loop polls its inputs.
 const POLL_PERIOD: Duration = Duration::from_millis(1);
+/// How often it polls while the operator or a policy controls the robot (one robot per operator
+/// at a time): twist forwarding waits at most this plus DDS.
+const POLL_PERIOD_STREAMING: Duration = Duration::from_micros(200);
 /// How often an unanswered `reset` is sent again, s.
 const RESET_RESEND_S: f64 = 1.0;
 /// Finished goals kept for late result requests.
@@ -1423,6 +1426,14 @@ impl Gate {
         self.on_timers(now);
     }
 
+    /// The loop's sleep: short while commands are streamed through the gate.
+    fn poll_period(&self) -> Duration {
+        match self.run.as_ref().map(|r| r.episode.phase()) {
+            Some(Phase::Human | Phase::Policy) => POLL_PERIOD_STREAMING,
+            _ => POLL_PERIOD,
+        }
+    }
+
     /// On shutdown: stop the robot and give the operator back (as a cancel would).
     fn shutdown(&mut self) {
         if self.run.is_some() {
@@ -1493,7 +1504,7 @@ fn run() -> Result<ExitCode> {
     );
     while !stop.load(Ordering::SeqCst) {
         gate.spin_once();
-        std::thread::sleep(POLL_PERIOD);
+        std::thread::sleep(gate.poll_period());
     }
     gate.shutdown();
     // Let the last commands, the release and the result leave before the participant closes.
