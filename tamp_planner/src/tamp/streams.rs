@@ -353,10 +353,26 @@ impl<'a> Streams<'a> {
         }))])
     }
 
+    /// The entry of call `call_index` of the learned samplers of `object`: a uniform draw
+    /// without repeats (a seeded permutation) for a learned file; for the defaults (every
+    /// pre-attach × grasp pair, none learned) the entries whose TCP would be nearest the robot
+    /// base come first (a reachability heuristic: with the handle turned away the arm must
+    /// reach over the target), ties in the seeded order.
     fn entry_index(&self, object: &str, n: usize, call_index: u32) -> Option<usize> {
-        self.permutation(&format!("entries/{object}"), n)
-            .get(call_index as usize)
-            .copied()
+        let mut order = self.permutation(&format!("entries/{object}"), n);
+        if self.constraints.is_default() {
+            if let Some(ac) = self.constraints.for_object(object) {
+                if let Some(target) = self.scene.poses.get(&ac.target) {
+                    let key = |i: usize| {
+                        let e = &ac.entries[i];
+                        let tcp = target * e.pre_attach * e.attach_grasp.inverse();
+                        (tcp.translation.vector.xy().norm() * 1e3).round() as i64
+                    };
+                    order.sort_by_key(|&i| key(i));
+                }
+            }
+        }
+        order.get(call_index as usize).copied()
     }
 
     fn sample_attach_grasp(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
