@@ -1,0 +1,348 @@
+//! Faults the whole system must survive (issue 5), through the harness with every node:
+//!
+//! - a robot's simulator is killed mid-human-segment: the queue drops it within 1 s and serves
+//!   the next robot; that episode ends ROBOT_LOST; the others finish;
+//! - operator input stops mid-segment (the scripted operator is frozen with SIGSTOP): the arm
+//!   halts within 0.2 s; when input resumes (SIGCONT) the segment should continue and the
+//!   episode succeed (ignored for now: the scripted operator does not resume after the freeze);
+//! - the planner is killed mid-run (with `--respawn`): the harness restarts it, and the run
+//!   carries on (a plan asked for while it is down ends TAMP_FAILURE, not a lost episode).
+//!
+//! Each test moves its thread into a private network namespace with only loopback (which needs
+//! root, as `scripts/netns-run` does) before it starts the harness, and watches the run with its
+//! own peer node in that namespace. Needs every node built beside the harness (`cargo nextest
+//! run --workspace` builds them). Run:
+//! `scripts/netns-run cargo nextest run -p tests --test harness_faults`.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use hitl_ros::config::{init_from, NodeSpec, Startup};
+use hitl_ros::node::RosNode;
+use hitl_ros::qos;
+use hitl_tamp_msgs::msg;
+use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::geometry_msgs::msg::PoseStamped;
+use hitl_tamp_msgs::RosMessage;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use ros2_client::{MessageTypeName, Subscription};
+use tests::process::NodeProcess;
+
+/// The longest any single wait may take.
+const STEP: Duration = Duration::from_secs(60);
+
+fn harness() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_harness"))
+}
+
+fn bin_dir() -> PathBuf {
+    let dir = harness().parent().expect("target/<profile>").to_path_buf();
+    for exe in [
+        "tamp_planner",
+        "fleet_queue",
+        "sim_robot",
+        "teleop_gate",
+        "scripted_operator",
+    ] {
+        assert!(
+            dir.join(exe).is_file(),
+            "{} not found: build every node first (`cargo nextest run --workspace` does)",
+            dir.join(exe).display()
+        );
+    }
+    dir
+}
+
+fn start(test: &str, args: &[&str]) -> (NodeProcess, PathBuf) {
+    let out = std::env::temp_dir().join(format!("harness-fault-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let out_s = out.display().to_string();
+    let bins_s = bin_dir().display().to_string();
+    let mut all: Vec<&str> = args.to_vec();
+    all.extend_from_slice(&["--out", &out_s, "--bin-dir", &bins_s]);
+    (NodeProcess::spawn("harness", &harness(), &all, &[]), out)
+}
+
+fn peer() -> RosNode {
+    let spec = NodeSpec::new("fault_watcher", "test peer");
+    let Startup::Run(config) = init_from(&spec, ["--ros-args"], None, |_| unreachable!()).unwrap()
+    else {
+        unreachable!("no --help")
+    };
+    hitl_ros::testing::create_isolated_node(&config).expect("an isolated peer node")
+}
+
+fn pid_of(stderr: &str, node: &str) -> Pid {
+    let pid = stderr
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix(&format!("harness: started {node} (pid "))?
+                .split(')')
+                .next()?
+                .parse::<i32>()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no pid for {node} in:\n{stderr}"));
+    Pid::from_raw(pid)
+}
+
+fn status_where(
+    sub: &Subscription<msg::FleetStatus>,
+    what: &str,
+    timeout: Duration,
+    mut pred: impl FnMut(&msg::FleetStatus) -> bool,
+) -> msg::FleetStatus {
+    let t0 = Instant::now();
+    let mut last = None;
+    while t0.elapsed() < timeout {
+        while let Ok(Some((s, _))) = sub.take() {
+            if pred(&s) {
+                return s;
+            }
+            last = Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    panic!("no /fleet/status with {what} within {timeout:?}; last: {last:#?}");
+}
+
+fn last_json(stdout: &[String]) -> serde_json::Value {
+    let line = stdout.last().expect("the harness printed its final line");
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("final line {line:?}: {e}"))
+}
+
+fn episodes(out: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(out.join("episodes.jsonl"))
+        .expect("episodes.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+#[test]
+fn a_robot_killed_mid_human_segment_is_dropped_within_1_s_and_the_others_finish() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let mut node = peer();
+    let status: Subscription<msg::FleetStatus> = node
+        .create_subscription(
+            "/fleet/status",
+            msg::FleetStatus::message_type_name(),
+            &qos::latched(),
+        )
+        .unwrap();
+    let (h, out) = start(
+        "robot-lost",
+        &["--robots", "2", "--episodes", "1", "--time-scale", "2"],
+    );
+    // The first robot to get the operator loses its simulator in the middle of the segment.
+    let s = status_where(&status, "a robot holding the operator", STEP, |s| {
+        !s.active_robot.is_empty()
+    });
+    let victim = s.active_robot.clone();
+    let other = if victim == "robot_0" {
+        "robot_1"
+    } else {
+        "robot_0"
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let sim = pid_of(&h.stderr(), &format!("{victim}/sim_robot"));
+    kill(sim, Signal::SIGKILL).unwrap();
+    let killed = Instant::now();
+    let s = status_where(&status, "the victim dropped", STEP, |s| {
+        s.active_robot != victim
+            && s.dropped_robots
+                .iter()
+                .any(|d| d.starts_with(&format!("{victim}:")))
+    });
+    let dropped_after = killed.elapsed();
+    assert!(
+        dropped_after < Duration::from_secs(1),
+        "{victim} dropped only {dropped_after:?} after its simulator died: {s:#?}"
+    );
+    // The other robot gets the operator and finishes.
+    status_where(&status, "the other robot served", STEP, |s| {
+        s.active_robot == other
+    });
+    let f = h.finish(STEP * 2);
+    // An episode was lost to the system: status 1, with the summary and final line all the same.
+    assert_eq!(f.status.code(), Some(1), "{}", f.stderr);
+    assert!(
+        f.stderr.contains(&format!(
+            "{victim}/sim_robot exited during the run (killed by SIGKILL)"
+        )),
+        "{}",
+        f.stderr
+    );
+    let line = last_json(&f.stdout);
+    assert_eq!(line["episodes"], 2, "{line}");
+    assert_eq!(line["successes"], 1, "{line}");
+    let eps = episodes(&out);
+    let outcome = |robot: &str| {
+        eps.iter()
+            .find(|e| e["robot"] == robot)
+            .map(|e| e["outcome"].as_str().unwrap_or("").to_owned())
+    };
+    assert_eq!(outcome(&victim).as_deref(), Some("ROBOT_LOST"), "{eps:?}");
+    assert_eq!(outcome(other).as_deref(), Some("SUCCESS"), "{eps:?}");
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// Runs one robot until the operator holds it, freezes the scripted operator (SIGSTOP) for 1 s
+/// mid-segment, then lets it go on (SIGCONT). Returns the harness, its output directory, and
+/// how long after the freeze the arm last moved (by more than 0.1 mm per control step).
+fn freeze_operator_mid_segment(test: &str) -> (NodeProcess, PathBuf, Duration) {
+    let mut node = peer();
+    let status: Subscription<msg::FleetStatus> = node
+        .create_subscription(
+            "/fleet/status",
+            msg::FleetStatus::message_type_name(),
+            &qos::latched(),
+        )
+        .unwrap();
+    let ee: Subscription<PoseStamped> = node
+        .create_subscription(
+            "/robot_0/ee_pose",
+            MessageTypeName::new("geometry_msgs", "PoseStamped"),
+            &qos::sensor(),
+        )
+        .unwrap();
+    // A shorter human time limit bounds the run if the segment never resumes.
+    let (h, out) = start(
+        test,
+        &[
+            "--robots",
+            "1",
+            "--episodes",
+            "1",
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:human_timeout_s:=25",
+        ],
+    );
+    status_where(&status, "robot_0 holding the operator", STEP, |s| {
+        s.active_robot == "robot_0"
+    });
+    // Let the operator get going, then freeze it mid-segment.
+    std::thread::sleep(Duration::from_millis(1500));
+    let operator = pid_of(&h.stderr(), "scripted_operator");
+    while ee.take().ok().flatten().is_some() {}
+    kill(operator, Signal::SIGSTOP).unwrap();
+    let stopped = Instant::now();
+    // Poses for 1 s: (time since the stop, position).
+    let mut poses = Vec::new();
+    while stopped.elapsed() < Duration::from_secs(1) {
+        if let Ok(Some((p, _))) = ee.take() {
+            let q = p.pose.position;
+            poses.push((stopped.elapsed(), [q.x, q.y, q.z]));
+        } else {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    kill(operator, Signal::SIGCONT).unwrap();
+    assert!(poses.len() > 10, "too few ee_pose samples: {}", poses.len());
+    let last_move = poses
+        .windows(2)
+        .filter(|w| {
+            let d: f64 = (0..3).map(|k| (w[1].1[k] - w[0].1[k]).powi(2)).sum();
+            d.sqrt() > 1e-4
+        })
+        .map(|w| w[1].0)
+        .next_back()
+        .unwrap_or_default();
+    eprintln!(
+        "the arm's last move came {last_move:?} after input stopped ({} samples)",
+        poses.len()
+    );
+    (h, out, last_move)
+}
+
+#[test]
+fn the_arm_halts_within_0_2_s_when_operator_input_stops() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let (h, out, last_move) = freeze_operator_mid_segment("operator-stops");
+    assert!(
+        last_move <= Duration::from_millis(200),
+        "the arm still moved {last_move:?} after operator input stopped"
+    );
+    // Ctrl-C ends the run cleanly, the goal cancelled.
+    let harness_pid = h
+        .stderr()
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("harness: pid ")?
+                .split(',')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .map(Pid::from_raw)
+        .expect("the harness's pid line");
+    kill(harness_pid, Signal::SIGINT).unwrap();
+    let f = h.finish(STEP);
+    assert_eq!(f.status.code(), Some(130), "{}", f.stderr);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+#[ignore = "the scripted operator publishes nothing after a SIGSTOP/SIGCONT freeze mid-segment, so the segment times out (reported to the lead)"]
+fn a_segment_resumes_when_operator_input_comes_back() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let (h, out, _) = freeze_operator_mid_segment("operator-resumes");
+    let f = h.finish(STEP * 2);
+    assert!(f.status.success(), "{}: {}", f.status, f.stderr);
+    let line = last_json(&f.stdout);
+    assert_eq!(line["successes"], 1, "{line}");
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn a_killed_planner_is_restarted_and_the_run_carries_on() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let mut node = peer();
+    let status: Subscription<msg::FleetStatus> = node
+        .create_subscription(
+            "/fleet/status",
+            msg::FleetStatus::message_type_name(),
+            &qos::latched(),
+        )
+        .unwrap();
+    let (h, out) = start(
+        "planner-restart",
+        &[
+            "--robots",
+            "1",
+            "--episodes",
+            "2",
+            "--respawn",
+            "--time-scale",
+            "3",
+        ],
+    );
+    // While the first episode is with the operator (its plan done), the planner dies.
+    status_where(&status, "robot_0 holding the operator", STEP, |s| {
+        s.active_robot == "robot_0"
+    });
+    let planner = pid_of(&h.stderr(), "tamp_planner");
+    kill(planner, Signal::SIGKILL).unwrap();
+    let f = h.finish(STEP * 2);
+    assert!(
+        f.stderr
+            .contains("tamp_planner exited during the run (killed by SIGKILL)")
+            && f.stderr.contains("restarted tamp_planner (pid"),
+        "{}",
+        f.stderr
+    );
+    // Both episodes ran to an outcome the gate gave (a plan asked for while the planner was
+    // down is a TAMP_FAILURE, never a lost episode); the second planned on the new planner.
+    let line = last_json(&f.stdout);
+    assert_eq!(line["episodes"], 2, "{line}");
+    let eps = episodes(&out);
+    for e in &eps {
+        let o = e["outcome"].as_str().unwrap_or("");
+        assert!(o == "SUCCESS" || o == "TAMP_FAILURE", "{e}");
+    }
+    assert_eq!(eps[1]["outcome"], "SUCCESS", "{eps:?}");
+    assert!(f.status.success(), "{}: {}", f.status, f.stderr);
+    let _ = std::fs::remove_dir_all(out);
+}
