@@ -332,6 +332,9 @@ pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[Strin
         s.mean_human_segment_steps, s.mean_episode_steps
     ));
     match p {
+        Some(_) if o.mode == Mode::Conventional => t.push_str(
+            "model: conventional teleoperation has no TAMP segments to overlap; the fleet-size rule and the DES do not apply\n",
+        ),
         Some(p) => {
             t.push_str(&format!(
                 "model: 1/R_H = {:.2} s operator time per human segment, 1/R_T = {:.2} s robot time per segment\n",
