@@ -215,7 +215,8 @@ fn bench(
     Ok(())
 }
 
-fn main() -> ExitCode {
+/// The tool's entry point (called by `main.rs`).
+pub fn main() -> ExitCode {
     let result = match Cli::parse().cmd {
         Cmd::Demo {
             ns,
