@@ -117,6 +117,8 @@ pub fn gripper_after(a: &PlanAction) -> Result<Option<f64>, String> {
 /// actions it kept (same order and indices as the plan's actions, for
 /// [`crate::Command::ActionCompleted`]).
 ///
+/// - A motion action without trajectory points (e.g. `pick`, only a gripper step) holds where
+///   the previous motion ended, or `hold_rad` (the measured arm) at the start of the plan.
 /// - Human actions watch their positive effects whose predicate is in `observable`
 ///   (the predicates `task_state` reports, e.g. `Attached`); the others cannot be seen.
 /// - The plan is cut after the first non-human action with `replan_after`, so that the gate
@@ -136,6 +138,7 @@ pub fn plan_from_response(
     }
     let mut actions = Vec::new();
     let mut kept = Vec::new();
+    let mut last_rad = hold_rad.to_vec();
     for a in &resp.plan {
         let body = if a.is_human {
             ActionBody::Human {
@@ -147,9 +150,13 @@ pub fn plan_from_response(
                     .collect(),
             }
         } else {
+            let points = trajectory_points(&a.trajectory, &last_rad)
+                .map_err(|e| format!("{}: {e}", a.name))?;
+            if let Some(p) = points.last() {
+                last_rad.clone_from(&p.positions_rad);
+            }
             ActionBody::Joint {
-                points: trajectory_points(&a.trajectory, hold_rad)
-                    .map_err(|e| format!("{}: {e}", a.name))?,
+                points,
                 gripper_after: gripper_after(a)?,
             }
         };
@@ -405,14 +412,30 @@ mod tests {
             gripper_after: PlanAction::GRIPPER_CLOSE,
             ..Default::default()
         };
+        let pick = PlanAction {
+            name: "pick".into(),
+            gripper_after: PlanAction::GRIPPER_CLOSE,
+            ..Default::default()
+        };
         let resp = PlanTampResponse {
             status: PlanTampResponse::SOLVED,
-            plan: vec![mv.clone(), human.clone()],
+            plan: vec![mv.clone(), pick, human.clone()],
             ..Default::default()
         };
         let observable = vec!["Attached".to_string()];
-        let (plan, kept) = plan_from_response(&resp, &[0.0; 7], &observable).unwrap();
-        assert_eq!(kept.len(), 2);
+        let (mut plan, kept) = plan_from_response(&resp, &[0.0; 7], &observable).unwrap();
+        assert_eq!(kept.len(), 3);
+        // The pick (no trajectory) holds where the move ended, not where the arm was.
+        assert_eq!(
+            plan.actions.remove(1).body,
+            ActionBody::Joint {
+                points: vec![TrajectoryPoint {
+                    time_from_start_s: 0.0,
+                    positions_rad: vec![0.1; 7]
+                }],
+                gripper_after: Some(1.0)
+            }
+        );
         assert!(matches!(
             &plan.actions[0].body,
             ActionBody::Joint { gripper_after: Some(g), points } if *g == 1.0 && points.len() == 2

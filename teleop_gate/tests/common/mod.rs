@@ -40,7 +40,17 @@ pub fn gate_bin() -> PathBuf {
 /// The `sim_robot` binary: `$SIM_ROBOT_BIN`, else `target/<profile>/sim_robot` beside this test
 /// (built by `cargo nextest run --workspace` or `cargo build -p sim_robot`).
 pub fn sim_bin() -> PathBuf {
-    if let Some(p) = std::env::var_os("SIM_ROBOT_BIN") {
+    workspace_bin("sim_robot", "SIM_ROBOT_BIN")
+}
+
+/// The `tamp_planner` binary: `$TAMP_PLANNER_BIN`, else beside this test.
+pub fn planner_bin() -> PathBuf {
+    workspace_bin("tamp_planner", "TAMP_PLANNER_BIN")
+}
+
+/// Another package's binary `name`: `$env`, else `target/<profile>/<name>` beside this test.
+fn workspace_bin(name: &str, env: &str) -> PathBuf {
+    if let Some(p) = std::env::var_os(env) {
         return PathBuf::from(p);
     }
     let exe = std::env::current_exe().expect("the test executable's path");
@@ -48,11 +58,11 @@ pub fn sim_bin() -> PathBuf {
         .parent()
         .and_then(|deps| deps.parent())
         .expect("target/<profile>");
-    let path = dir.join("sim_robot");
+    let path = dir.join(name);
     assert!(
         path.is_file(),
-        "{} not found: build it first (`cargo build -p sim_robot`, or run the tests with \
-         `cargo nextest run --workspace`), or set SIM_ROBOT_BIN",
+        "{} not found: build it first (`cargo build -p {name}`, or run the tests with \
+         `cargo nextest run --workspace`), or set {env}",
         path.display()
     );
     path
@@ -125,7 +135,7 @@ pub struct Peer {
     pub node: RosNode,
     /// The robot (its namespace without the slash).
     pub robot: String,
-    plan_server: Server<srv::PlanTampRequest, srv::PlanTampResponse>,
+    plan_server: Option<Server<srv::PlanTampRequest, srv::PlanTampResponse>>,
     enqueue_server: Server<srv::EnqueueRobotRequest, srv::EnqueueRobotResponse>,
     release_server: Server<srv::ReleaseRobotRequest, srv::ReleaseRobotResponse>,
     status_pub: Publisher<msg::FleetStatus>,
@@ -176,8 +186,18 @@ fn ty(package: &str, name: &str) -> MessageTypeName {
 }
 
 impl Peer {
-    /// Creates the peer for robot `robot` (namespace `/<robot>`), isolated.
+    /// Creates the peer for robot `robot` (namespace `/<robot>`), isolated, with the fake
+    /// planner.
     pub fn new(robot: &str) -> Self {
+        Self::create(robot, true)
+    }
+
+    /// The same without a `/plan_tamp` server (a real planner serves it).
+    pub fn without_planner(robot: &str) -> Self {
+        Self::create(robot, false)
+    }
+
+    fn create(robot: &str, fake_planner: bool) -> Self {
         let spec = NodeSpec::new("gate_test_peer", "test peer");
         let Startup::Run(config) =
             init_from(&spec, ["--ros-args"], None, |_| unreachable!()).expect("peer args")
@@ -188,9 +208,10 @@ impl Peer {
             hitl_ros::testing::create_isolated_node(&config).expect("an isolated peer node");
         let r = |name: &str| format!("/{robot}/{name}");
         let (sensor, command, service) = (qos::sensor(), qos::command(), qos::service());
-        let plan_server = node
-            .create_server("/plan_tamp", &srv::PlanTamp::service_type_name(), &service)
-            .unwrap();
+        let plan_server = fake_planner.then(|| {
+            node.create_server("/plan_tamp", &srv::PlanTamp::service_type_name(), &service)
+                .unwrap()
+        });
         let enqueue_server = node
             .create_server(
                 "/fleet/enqueue",
@@ -312,7 +333,8 @@ impl Peer {
 
     /// Serves the fake services, drains the observed topics, publishes /fleet/status at 5 Hz.
     pub fn pump(&mut self) {
-        while let Ok(Some((id, req))) = self.plan_server.receive_request() {
+        while let Some(Ok(Some((id, req)))) = self.plan_server.as_ref().map(|s| s.receive_request())
+        {
             let reply = if self.plan_replies.len() > 1 {
                 self.plan_replies.pop_front()
             } else {
@@ -340,7 +362,9 @@ impl Peer {
                 },
             };
             self.plan_requests.push(req);
-            let _ = self.plan_server.send_response(id, resp);
+            if let Some(server) = &self.plan_server {
+                let _ = server.send_response(id, resp);
+            }
         }
         while let Ok(Some((id, req))) = self.enqueue_server.receive_request() {
             let now = self.grant_on_enqueue;

@@ -905,6 +905,20 @@ impl Gate {
                 resp.plan.len(),
                 resp.message
             );
+            for a in &resp.plan {
+                log::debug!(
+                    "  {}({}): human {}, {} points, gripper_after {}, effects {:?}",
+                    a.name,
+                    a.args.join(", "),
+                    a.is_human,
+                    a.trajectory.points.len(),
+                    a.gripper_after,
+                    a.effects
+                        .iter()
+                        .map(|e| format!("{}{}", if e.negated { "!" } else { "" }, e.predicate))
+                        .collect::<Vec<_>>()
+                );
+            }
             let result = conv::plan_from_response(&resp, &self.sensed.arm_rad, &self.observable)
                 .map(|(plan, kept)| {
                     run.plan_msgs = kept;
@@ -1165,8 +1179,20 @@ impl Gate {
                 Command::ActionCompleted { plan_index, .. } => {
                     let Some(run) = &mut self.run else { continue };
                     if let Some(a) = run.plan_msgs.get(plan_index) {
+                        let before = run.held.object.as_ref().map(|h| h.0.clone());
                         run.held
                             .on_completed(a, self.sensed.ee.as_ref(), &self.sensed.objects);
+                        match &run.held.object {
+                            Some((o, g)) if before.as_ref() != Some(o) => log::info!(
+                                "{} done: holding {o}, grasp at {:.3?} m in the TCP frame",
+                                a.name,
+                                g.translation.vector.as_slice()
+                            ),
+                            None if before.is_some() => {
+                                log::info!("{} done: the hand is empty", a.name)
+                            }
+                            _ => {}
+                        }
                     }
                 }
                 Command::Finished(report) => self.finish(report, phase_before),
