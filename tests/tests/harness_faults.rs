@@ -218,6 +218,11 @@ fn freeze_operator_mid_segment(test: &str) -> (NodeProcess, PathBuf, Duration) {
             "teleop_gate:-p",
             "--node-arg",
             "teleop_gate:human_timeout_s:=25",
+            // Not under test here: a loaded CI host must not lose the robot to a stall.
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:robot_lost_timeout_s:=2.0",
         ],
     );
     status_where(&status, "robot_0 holding the operator", STEP, |s| {
@@ -317,6 +322,11 @@ fn a_killed_planner_is_restarted_and_the_run_carries_on() {
             "--respawn",
             "--time-scale",
             "3",
+            // Not under test here: a loaded CI host must not lose the robot to a stall.
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:robot_lost_timeout_s:=2.0",
         ],
     );
     // While the first episode is with the operator (its plan done), the planner dies.
