@@ -48,6 +48,11 @@ pub fn planner_bin() -> PathBuf {
     workspace_bin("tamp_planner", "TAMP_PLANNER_BIN")
 }
 
+/// The `fleet_queue` binary: `$FLEET_QUEUE_BIN`, else beside this test.
+pub fn queue_bin() -> PathBuf {
+    workspace_bin("fleet_queue", "FLEET_QUEUE_BIN")
+}
+
 /// Another package's binary `name`: `$env`, else `target/<profile>/<name>` beside this test.
 fn workspace_bin(name: &str, env: &str) -> PathBuf {
     if let Some(p) = std::env::var_os(env) {
@@ -127,6 +132,13 @@ fn hitl_core_arm_joints() -> Vec<String> {
     (1..=7).map(|i| format!("panda_joint{i}")).collect()
 }
 
+/// The fake fleet queue's services and status topic.
+struct FakeQueue {
+    enqueue_server: Server<srv::EnqueueRobotRequest, srv::EnqueueRobotResponse>,
+    release_server: Server<srv::ReleaseRobotRequest, srv::ReleaseRobotResponse>,
+    status_pub: Publisher<msg::FleetStatus>,
+}
+
 type Goals = ActionClient<RunEpisodeGoal, RunEpisodeResult, RunEpisodeFeedback>;
 
 /// Everything around one gate, in one participant in the root namespace.
@@ -136,9 +148,10 @@ pub struct Peer {
     /// The robot (its namespace without the slash).
     pub robot: String,
     plan_server: Option<Server<srv::PlanTampRequest, srv::PlanTampResponse>>,
-    enqueue_server: Server<srv::EnqueueRobotRequest, srv::EnqueueRobotResponse>,
-    release_server: Server<srv::ReleaseRobotRequest, srv::ReleaseRobotResponse>,
-    status_pub: Publisher<msg::FleetStatus>,
+    queue: Option<FakeQueue>,
+    status_sub: Subscription<msg::FleetStatus>,
+    op_twist_pub: Publisher<geometry_msgs::TwistStamped>,
+    op_done_pub: Publisher<std_msgs::Empty>,
     twist_pub: Publisher<geometry_msgs::TwistStamped>,
     done_pub: Publisher<std_msgs::Empty>,
     joint_states: Subscription<sensor_msgs::JointState>,
@@ -189,15 +202,21 @@ impl Peer {
     /// Creates the peer for robot `robot` (namespace `/<robot>`), isolated, with the fake
     /// planner.
     pub fn new(robot: &str) -> Self {
-        Self::create(robot, true)
+        Self::create(robot, true, true)
     }
 
     /// The same without a `/plan_tamp` server (a real planner serves it).
     pub fn without_planner(robot: &str) -> Self {
-        Self::create(robot, false)
+        Self::create(robot, false, true)
     }
 
-    fn create(robot: &str, fake_planner: bool) -> Self {
+    /// The same without the fake fleet queue (the `fleet_queue` node serves it; `active`
+    /// follows its `/fleet/status`, and [`Peer::operator_via_queue`] publishes `/operator/*`).
+    pub fn without_queue(robot: &str) -> Self {
+        Self::create(robot, true, false)
+    }
+
+    fn create(robot: &str, fake_planner: bool, fake_queue: bool) -> Self {
         let spec = NodeSpec::new("gate_test_peer", "test peer");
         let Startup::Run(config) =
             init_from(&spec, ["--ros-args"], None, |_| unreachable!()).expect("peer args")
@@ -212,26 +231,45 @@ impl Peer {
             node.create_server("/plan_tamp", &srv::PlanTamp::service_type_name(), &service)
                 .unwrap()
         });
-        let enqueue_server = node
-            .create_server(
-                "/fleet/enqueue",
-                &srv::EnqueueRobot::service_type_name(),
-                &service,
-            )
-            .unwrap();
-        let release_server = node
-            .create_server(
-                "/fleet/release",
-                &srv::ReleaseRobot::service_type_name(),
-                &service,
-            )
-            .unwrap();
-        let status_pub = node
-            .create_publisher(
+        let queue = fake_queue.then(|| FakeQueue {
+            enqueue_server: node
+                .create_server(
+                    "/fleet/enqueue",
+                    &srv::EnqueueRobot::service_type_name(),
+                    &service,
+                )
+                .unwrap(),
+            release_server: node
+                .create_server(
+                    "/fleet/release",
+                    &srv::ReleaseRobot::service_type_name(),
+                    &service,
+                )
+                .unwrap(),
+            status_pub: node
+                .create_publisher(
+                    "/fleet/status",
+                    msg::FleetStatus::message_type_name(),
+                    &qos::latched(),
+                )
+                .unwrap(),
+        });
+        let status_sub = node
+            .create_subscription(
                 "/fleet/status",
                 msg::FleetStatus::message_type_name(),
                 &qos::latched(),
             )
+            .unwrap();
+        let op_twist_pub = node
+            .create_publisher(
+                "/operator/delta_twist_cmds",
+                ty("geometry_msgs", "TwistStamped"),
+                &command,
+            )
+            .unwrap();
+        let op_done_pub = node
+            .create_publisher("/operator/segment_done", ty("std_msgs", "Empty"), &command)
             .unwrap();
         let twist_pub = node
             .create_publisher(
@@ -288,9 +326,10 @@ impl Peer {
             node,
             robot: robot.to_string(),
             plan_server,
-            enqueue_server,
-            release_server,
-            status_pub,
+            queue,
+            status_sub,
+            op_twist_pub,
+            op_done_pub,
             twist_pub,
             done_pub,
             joint_states,
@@ -327,7 +366,9 @@ impl Peer {
     /// Names `robot` active (the grant) or nobody (""), published at once.
     pub fn set_active(&mut self, robot: &str) {
         self.active = robot.to_string();
-        let _ = self.status_pub.publish(self.status());
+        if let Some(q) = &self.queue {
+            let _ = q.status_pub.publish(self.status());
+        }
         self.next_status = Instant::now() + Duration::from_millis(200);
     }
 
@@ -366,34 +407,11 @@ impl Peer {
                 let _ = server.send_response(id, resp);
             }
         }
-        while let Ok(Some((id, req))) = self.enqueue_server.receive_request() {
-            let now = self.grant_on_enqueue;
-            let robot = req.robot.clone();
-            self.enqueues.push((Instant::now(), req));
-            let _ = self.enqueue_server.send_response(
-                id,
-                srv::EnqueueRobotResponse {
-                    accepted: true,
-                    queue_position: if now { 0 } else { 1 },
-                    message: "queued".into(),
-                },
-            );
-            if now {
-                self.set_active(&robot);
+        self.pump_queue();
+        while let Ok(Some((m, _))) = self.status_sub.take() {
+            if self.queue.is_none() {
+                self.active = m.active_robot;
             }
-        }
-        while let Ok(Some((id, req))) = self.release_server.receive_request() {
-            if req.robot == self.active {
-                self.set_active("");
-            }
-            self.releases.push((Instant::now(), req));
-            let _ = self.release_server.send_response(
-                id,
-                srv::ReleaseRobotResponse {
-                    released: true,
-                    message: "released".into(),
-                },
-            );
         }
         while let Ok(Some((m, _))) = self.joint_states.take() {
             if m.position.len() >= 7 {
@@ -418,8 +436,50 @@ impl Peer {
                 self.heartbeat = Some(m);
             }
         }
+    }
+
+    /// The fake queue's part of [`Peer::pump`].
+    fn pump_queue(&mut self) {
+        let Some(q) = &self.queue else { return };
+        let mut grant = None;
+        let mut release = false;
+        while let Ok(Some((id, req))) = q.enqueue_server.receive_request() {
+            let now = self.grant_on_enqueue;
+            let robot = req.robot.clone();
+            self.enqueues.push((Instant::now(), req));
+            let _ = q.enqueue_server.send_response(
+                id,
+                srv::EnqueueRobotResponse {
+                    accepted: true,
+                    queue_position: if now { 0 } else { 1 },
+                    message: "queued".into(),
+                },
+            );
+            if now {
+                grant = Some(robot);
+            }
+        }
+        while let Ok(Some((id, req))) = q.release_server.receive_request() {
+            release |= req.robot == self.active;
+            self.releases.push((Instant::now(), req));
+            let _ = q.release_server.send_response(
+                id,
+                srv::ReleaseRobotResponse {
+                    released: true,
+                    message: "released".into(),
+                },
+            );
+        }
+        if let Some(robot) = grant {
+            self.set_active(&robot);
+        }
+        if release {
+            self.set_active("");
+        }
         if Instant::now() >= self.next_status {
-            let _ = self.status_pub.publish(self.status());
+            if let Some(q) = &self.queue {
+                let _ = q.status_pub.publish(self.status());
+            }
             self.next_status = Instant::now() + Duration::from_millis(200);
         }
     }
@@ -463,6 +523,20 @@ impl Peer {
         (m.twist.angular.x, m.twist.angular.y, m.twist.angular.z) =
             (angular[0], angular[1], angular[2]);
         self.twist_pub.publish(m).expect("twist published");
+    }
+
+    /// Publishes one operator twist on `/operator/delta_twist_cmds` (the queue routes it).
+    pub fn operator_via_queue(&self, linear: [f64; 3]) {
+        let mut m = geometry_msgs::TwistStamped::default();
+        (m.twist.linear.x, m.twist.linear.y, m.twist.linear.z) = (linear[0], linear[1], linear[2]);
+        self.op_twist_pub.publish(m).expect("twist published");
+    }
+
+    /// The operator says the segment is done, on `/operator/segment_done` (the queue routes it).
+    pub fn segment_done_via_queue(&self) {
+        self.op_done_pub
+            .publish(std_msgs::Empty::default())
+            .expect("segment_done published");
     }
 
     /// The operator says the segment is done.
