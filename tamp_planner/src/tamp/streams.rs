@@ -171,6 +171,8 @@ pub(crate) struct Streams<'a> {
     open_config: Vec<f64>,
     /// Calls and failures per stream.
     pub counts: std::collections::BTreeMap<String, (u32, u32)>,
+    /// Placements sampled so far (an object may be put there by the plan).
+    placements: Vec<(String, Pose)>,
 }
 
 impl<'a> Streams<'a> {
@@ -200,6 +202,7 @@ impl<'a> Streams<'a> {
             grasp_cache: HashMap::new(),
             open_config,
             counts: std::collections::BTreeMap::new(),
+            placements: Vec::new(),
         }
     }
 
@@ -241,6 +244,31 @@ impl<'a> Streams<'a> {
         let w = Arc::new(w);
         self.without_worlds.insert(object.to_string(), w.clone());
         w
+    }
+
+    /// `world` plus a copy of every object at every placement sampled so far, except those of
+    /// `except` (the held object): motions stay clear of where the plan may have put objects,
+    /// since a motion stream does not know which placements an earlier action used.
+    fn with_placements(
+        &self,
+        world: &CollisionWorld,
+        except: Option<&str>,
+    ) -> Option<CollisionWorld> {
+        let mut w = world.clone();
+        for (k, (o, pose)) in self.placements.iter().enumerate() {
+            if Some(o.as_str()) == except {
+                continue;
+            }
+            let def = self.task.object(o)?;
+            w.add_object(
+                &format!("{o}@placement{k}"),
+                ObjectKind::Fixture,
+                *pose,
+                def.shapes_at(&self.scene.joints),
+            )
+            .ok()?;
+        }
+        Some(w)
     }
 
     /// The scene with `object` at `pose` (base frame).
@@ -429,6 +457,7 @@ impl<'a> Streams<'a> {
             world_pose.translation.z += self.task.table_top_z_m + 0.001 - low;
             let pose = base_inv * world_pose;
             if self.placement_clear(o, &pose) {
+                self.placements.push((o.to_string(), pose));
                 return Some(vec![Value::Pose(Arc::new(PoseValue {
                     object: o.to_string(),
                     pose,
@@ -589,7 +618,12 @@ impl<'a> Streams<'a> {
                 kind: SegmentKind::Free,
             });
         }
-        let path = self.rrt(&self.scene.world, OPEN_FINGER_M, &start, &goal, call.seed)?;
+        let path = if self.placements.is_empty() {
+            self.rrt(&self.scene.world, OPEN_FINGER_M, &start, &goal, call.seed)?
+        } else {
+            let w = self.with_placements(&self.scene.world, None)?;
+            self.rrt(&w, OPEN_FINGER_M, &start, &goal, call.seed)?
+        };
         segments.push(Segment {
             path,
             kind: SegmentKind::Free,
@@ -631,7 +665,12 @@ impl<'a> Streams<'a> {
                 return None;
             }
         }
-        let path = self.rrt(&held, g.finger_m, &start, &goal, call.seed)?;
+        let path = if self.placements.is_empty() {
+            self.rrt(&held, g.finger_m, &start, &goal, call.seed)?
+        } else {
+            let w = self.with_placements(&held, Some(&o))?;
+            self.rrt(&w, g.finger_m, &start, &goal, call.seed)?
+        };
         segments.push(Segment {
             path,
             kind: SegmentKind::Holding,
