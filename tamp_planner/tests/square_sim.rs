@@ -160,6 +160,97 @@ fn run_square(seed: u64) {
     );
 }
 
+/// Executes the plan of `task` up to its first human action; returns the simulator, the
+/// held object's index and its planned pre-attach pose (base frame).
+fn execute_until_human(task: &str, seed: u64) -> (Simulator, usize, hitl_core::se3::Pose) {
+    let mut sim = Simulator::builtin(SimConfig::default(), task, seed, NoiseLevel::None).unwrap();
+    for _ in 0..5 {
+        sim.step();
+    }
+    let planner = TampPlanner::new(None).unwrap();
+    let t = planner.task(task).unwrap();
+    let obs = observe(&sim);
+    let plan = planner
+        .plan(
+            task,
+            &obs,
+            &PlanOptions {
+                seed,
+                time_budget_s: 5.0,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(plan.status, PlanStatus::Solved, "{}", plan.message);
+    validate_plan(&planner, &t, &obs, &plan).expect("valid plan");
+    let sol = plan.solution.as_ref().unwrap();
+    let human = sol
+        .actions
+        .iter()
+        .position(|a| a.human)
+        .expect("a human action");
+    let (object, pre_attach) = match (&sol.actions[human].args[0], &sol.actions[human].args[2]) {
+        (
+            Arg::Named(o),
+            Arg::Value {
+                value: Value::Pose(p),
+                ..
+            },
+        ) => (o.clone(), p.pose),
+        other => panic!("attach args {other:?}"),
+    };
+    for step in plan.steps.iter().take(human) {
+        if let Some(tr) = &step.trajectory {
+            for p in &tr.points {
+                sim.command_joint_positions(&p.positions).unwrap();
+                let r = sim.step();
+                assert!(
+                    r.arm_blocked_by.is_none(),
+                    "{} blocked by {:?}",
+                    step.name,
+                    r.arm_blocked_by
+                );
+            }
+        }
+        let c = match step.gripper_after {
+            GripperAfter::Unchanged => continue,
+            GripperAfter::Open => -1.0,
+            GripperAfter::Close => 1.0,
+        };
+        sim.command_gripper(&[c]).unwrap();
+        let mut last = sim.joint_state().position[7];
+        for _ in 0..40 {
+            sim.step();
+            let f = sim.joint_state().position[7];
+            if (f - last).abs() < 1e-6 {
+                break;
+            }
+            last = f;
+        }
+    }
+    let i = sim.world().object_index(&object).unwrap();
+    (sim, i, pre_attach)
+}
+
+fn held_at_pre_attach(task: &str, seed: u64) {
+    let (sim, object, pre_attach) = execute_until_human(task, seed);
+    assert_eq!(
+        sim.world().held().map(|g| g.object),
+        Some(object),
+        "{task}: held"
+    );
+    let base_inv = sim.task().robot_base.pose().inverse();
+    let d = pose_distance(&(base_inv * sim.world().object_pose(object)), &pre_attach);
+    assert!(d.position_m < 0.005 && d.angle_rad < 0.05, "{task}: {d:?}");
+    assert!(!sim.task_status().unwrap().report.success);
+}
+
+#[test]
+fn coffee_and_stack_three_plans_carry_the_object_to_its_pre_attach_pose_on_the_simulator() {
+    held_at_pre_attach("coffee", 2);
+    held_at_pre_attach("stack_three", 1);
+}
+
 #[test]
 fn square_plan_executes_on_the_simulator_seed_0() {
     run_square(0);
