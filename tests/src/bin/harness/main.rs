@@ -43,6 +43,7 @@ use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
     geometry_msgs::msg::TwistStamped, sensor_msgs::msg::JointState,
 };
 use hitl_tamp_msgs::{msg, srv, RosAction, RosMessage, RosService};
+use nix::sys::signal::{SigSet, Signal};
 use ros2_client::action::ActionClient;
 use ros2_client::{Client, MessageTypeName, Subscription};
 
@@ -698,7 +699,22 @@ fn run() -> Result<ExitCode> {
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
         .context("installing the SIGINT/SIGTERM handler")?;
 
-    let mut node = harness_node()?;
+    // rustdds (0.15) ends its event loop when a poll is interrupted by a signal (EINTR): a
+    // Ctrl-C landing on one of its threads would kill the harness's participant before the goals
+    // are cancelled. Its threads are created with the node and inherit the creating thread's
+    // signal mask, so SIGINT and SIGTERM are blocked while it is made, then unblocked here (the
+    // node processes, started from this thread afterwards, get the normal mask).
+    let mut stop_signals = SigSet::empty();
+    stop_signals.add(Signal::SIGINT);
+    stop_signals.add(Signal::SIGTERM);
+    stop_signals
+        .thread_block()
+        .context("blocking SIGINT/SIGTERM")?;
+    let node = harness_node();
+    stop_signals
+        .thread_unblock()
+        .context("unblocking SIGINT/SIGTERM")?;
+    let mut node = node?;
     let clients: Vec<EpisodeClient> = if o.starts("teleop_gate") {
         (0..o.robots)
             .map(|i| {
