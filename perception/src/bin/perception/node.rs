@@ -281,7 +281,8 @@ fn failure(message: String) -> srv::EstimateObjectsResponse {
     }
 }
 
-/// Handles one cloud: the topic estimate, then the service requests received before it.
+/// Handles one cloud (taken from the subscription at `received`): the topic estimate, then
+/// the service requests that arrived before it was taken.
 fn on_cloud(
     state: &mut State,
     io: &Io,
@@ -462,6 +463,14 @@ fn run() -> Result<ExitCode> {
                 }
             }
         }
+        // The newest cloud; older queued ones are dropped (estimates must be current). It is
+        // taken before this round's requests are read, so a request is answered from a cloud
+        // taken after it arrived.
+        let mut newest = None;
+        while let Ok(Some((m, _))) = io.points.take() {
+            newest = Some(m);
+        }
+        let taken = Instant::now();
         // Service requests wait for the next cloud.
         while let Ok(Some((id, req))) = io.service.receive_request() {
             busy = true;
@@ -493,14 +502,9 @@ fn run() -> Result<ExitCode> {
                 deadline: now + Duration::from_secs_f64(req.timeout_s.min(MAX_SERVICE_TIMEOUT_S)),
             });
         }
-        // The newest cloud; older queued ones are dropped (estimates must be current).
-        let mut newest = None;
-        while let Ok(Some((m, _))) = io.points.take() {
-            newest = Some(m);
-        }
         if let Some(cloud) = newest {
             busy = true;
-            on_cloud(&mut state, &io, &cloud, Instant::now(), &p)?;
+            on_cloud(&mut state, &io, &cloud, taken, &p)?;
         }
         // Requests that waited too long.
         let now = Instant::now();
