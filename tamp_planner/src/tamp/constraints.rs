@@ -381,7 +381,10 @@ pub fn default_constraints(task: &TaskDef) -> Constraints {
         let grasps: Vec<GraspCandidate> = grasp_candidates(obj)
             .into_iter()
             .filter(|g| {
-                // Top-down when the object is upright.
+                // Untilted and top-down when the object is upright.
+                if g.tilt_rad != 0.0 {
+                    return false;
+                }
                 let approach = upright * (g.tcp_t_obj.inverse().rotation * Vector3::z());
                 approach.z < -0.9
             })

@@ -27,6 +27,12 @@ pub const PAD_HALF_WIDTH_M: f64 = 0.0095;
 pub const TIP_CLEARANCE_M: f64 = 0.004;
 /// How far past the near face the TCP may go, metres.
 pub const MAX_DEPTH_M: f64 = 0.02;
+/// Tilts of box grasps about the closing axis, rad (0 first; tilted grasps reach objects whose
+/// straight approach puts the hand into a neighbour, e.g. a nut handle pointing at the peg).
+pub const TILTS_RAD: [f64; 3] = [0.0, 0.4, -0.4];
+/// A part is elongated (and gets tilted grasps) when its extent along the hand's x is at least
+/// this many times its half width between the fingers.
+pub const ELONGATED_RATIO: f64 = 1.5;
 
 /// A grasp of an object.
 #[derive(Debug, Clone, PartialEq)]
@@ -35,6 +41,8 @@ pub struct GraspCandidate {
     pub tcp_t_obj: Pose,
     /// Finger opening per finger when closed on the object, metres.
     pub finger_m: f64,
+    /// Tilt about the closing axis from the part's axis, rad (samplers try untilted first).
+    pub tilt_rad: f64,
 }
 
 impl GraspCandidate {
@@ -77,13 +85,31 @@ pub fn grasp_candidates(object: &ObjectDef) -> Vec<GraspCandidate> {
                                 if span == 0.0 && along != 0.0 {
                                     continue;
                                 }
-                                let origin = approach * depth + Vector3::ith(l, along * span);
-                                for cs in [1.0, -1.0] {
-                                    let local = frame(approach, Vector3::ith(c, cs), origin);
-                                    out.push(GraspCandidate {
-                                        tcp_t_obj: (part_pose * local).inverse(),
-                                        finger_m: h[c],
-                                    });
+                                // Tilts only along elongated parts (handles, walls).
+                                let tilts = if h[l] >= ELONGATED_RATIO * h[c] {
+                                    &TILTS_RAD[..]
+                                } else {
+                                    &TILTS_RAD[..1]
+                                };
+                                for &tilt in tilts {
+                                    // Tilted about the closing axis, backed off so the pads'
+                                    // lower corners stay as high as untilted.
+                                    let back = PAD_HALF_WIDTH_M * tilt.abs().sin();
+                                    let origin =
+                                        approach * (depth - back) + Vector3::ith(l, along * span);
+                                    for cs in [1.0, -1.0] {
+                                        let closing = Vector3::ith(c, cs);
+                                        let r = UnitQuaternion::from_axis_angle(
+                                            &nalgebra::Unit::new_normalize(closing),
+                                            tilt,
+                                        );
+                                        let local = frame(r * approach, closing, origin);
+                                        out.push(GraspCandidate {
+                                            tcp_t_obj: (part_pose * local).inverse(),
+                                            finger_m: h[c],
+                                            tilt_rad: tilt,
+                                        });
+                                    }
                                 }
                             }
                         }
@@ -114,6 +140,7 @@ pub fn grasp_candidates(object: &ObjectDef) -> Vec<GraspCandidate> {
                         out.push(GraspCandidate {
                             tcp_t_obj: (part_pose * local).inverse(),
                             finger_m: radius_m,
+                            tilt_rad: 0.0,
                         });
                     }
                 }
@@ -137,7 +164,7 @@ mod tests {
             .iter()
             .filter(|g| {
                 let p = g.tcp_t_obj.inverse().translation.vector;
-                p.x > 0.06 && g.approach_in_object().z < -0.99
+                p.x > 0.06 && g.approach_in_object().z < -0.9
             })
             .collect();
         assert!(!handle.is_empty());
@@ -147,8 +174,10 @@ mod tests {
             let y = obj_t_tcp.rotation * Vector3::y();
             assert!(y.y.abs() > 0.999, "closing axis {y:?}");
             assert!((g.finger_m - 0.01).abs() < 1e-12);
-            // The TCP 3 mm above the handle's centre: tips 4 mm above its bottom face.
-            assert!((obj_t_tcp.translation.z - 0.003).abs() < 1e-9);
+            // Untilted, the TCP 3 mm above the handle's centre: tips 4 mm above its bottom face.
+            if g.approach_in_object().z < -0.999_999 {
+                assert!((obj_t_tcp.translation.z - 0.003).abs() < 1e-9);
+            }
         }
     }
 }

@@ -354,7 +354,9 @@ impl<'a> Streams<'a> {
             let list = match (self.task.object(object), self.scene.poses.get(object)) {
                 (Some(o), Some(pose)) => {
                     let c = grasp_candidates(o);
-                    let perm = self.permutation(object, c.len());
+                    let mut perm = self.permutation(object, c.len());
+                    // Untilted grasps first (stable: the seeded order within each group).
+                    perm.sort_by_key(|&i| c[i].tilt_rad != 0.0);
                     perm.into_iter()
                         .map(|i| &c[i])
                         .filter(|g| (pose.rotation * g.approach_in_object()).z < TOP_DOWN_COS)
