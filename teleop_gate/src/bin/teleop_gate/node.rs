@@ -701,7 +701,15 @@ impl Gate {
                 last_feedback_s: f64::NEG_INFINITY,
             });
         }
-        while let Ok(Some((req, cancel))) = self.io.action.receive_cancel_request() {
+        loop {
+            let (req, cancel) = match self.io.action.receive_cancel_request() {
+                Ok(Some(r)) => r,
+                Ok(None) => break,
+                Err(e) => {
+                    log::warn!("run_episode: reading a cancel request: {e:?}");
+                    break;
+                }
+            };
             let target = serde_json::to_value(&cancel)
                 .ok()
                 .and_then(|v| serde_json::from_value::<CancelRequestFields>(v).ok())
