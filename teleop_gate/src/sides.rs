@@ -1,6 +1,7 @@
 //! The sides an episode talks to, as traits, and [`dispatch`], which routes an episode's
-//! commands to them. A node implements these over ROS topics, services and actions; the
-//! [`crate::testing`] module ships in-memory doubles.
+//! commands to them. The [`crate::testing`] module ships in-memory doubles; the `teleop_gate`
+//! node carries the same commands out in one `match` over ROS topics, services and actions
+//! (its sides share the node's state: the latest observation, the plan, the held object).
 //!
 //! The calls are fire-and-forget: answers (plans, grants, observations) come back to the episode
 //! as [`crate::Event`]s, so no side blocks the state machine.
