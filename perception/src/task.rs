@@ -235,6 +235,7 @@ fn task_object(
         _ => "compound",
     };
     let mut model = ObjectModel::from_parts(&o.name, kind, parts, rgb(o.rgba), symmetry, spacing_m);
+    add_point_symmetries(&mut model, spacing_m);
     let (lo, hi) = model.bounds();
     model.dimensions = BTreeMap::from([
         ("bounds_min_m".to_string(), lo.to_vec()),
@@ -356,6 +357,37 @@ fn maps_onto(r: &Matrix3<f64>, a: &Part, b: &Part) -> bool {
     }
 }
 
+/// Adds the cube-group rotations that the part test missed but that map the sampled surface
+/// onto itself within one sample spacing: a solid can be cut into parts in ways that are not
+/// symmetric themselves (a grid's rows merged into long boxes, its columns not), and the
+/// surface is what ICP sees. Skipped for spin-symmetric models (their discrete part is exact).
+fn add_point_symmetries(model: &mut ObjectModel, spacing_m: f64) {
+    if model.symmetry.continuous_axis.is_some() || model.points.is_empty() {
+        return;
+    }
+    let tree = crate::kdtree::KdTree::build(&model.points);
+    let tol2 = (spacing_m * spacing_m) as f32;
+    let stride = model.points.len().div_ceil(2000).max(1);
+    for r in Symmetry::cube_group() {
+        if model
+            .symmetry
+            .rotations
+            .iter()
+            .any(|k| (k - r).norm() < 1e-9)
+        {
+            continue;
+        }
+        let maps = model.points.iter().step_by(stride).all(|p| {
+            let q = r * crate::util::v64(*p);
+            tree.nearest([q.x as f32, q.y as f32, q.z as f32])
+                .is_some_and(|(_, d2)| d2 <= tol2)
+        });
+        if maps {
+            model.symmetry.rotations.push(r);
+        }
+    }
+}
+
 /// The symmetry of a set of parts (see the module docs).
 pub fn symmetry_of_parts(parts: &[Part]) -> Symmetry {
     let mut rotations: Vec<Matrix3<f64>> = Symmetry::cube_group()
@@ -442,6 +474,19 @@ mod tests {
         // The lid (a joint link) is not part of the model: nothing above the column top.
         let (_, hi) = machine.model.bounds();
         assert!(hi[2] < 0.149, "{hi:?}");
+    }
+
+    #[test]
+    fn a_grid_ring_is_4_fold_symmetric_however_its_boxes_are_cut() {
+        let m = models("three_piece_assembly");
+        let base = m.object("base").unwrap();
+        assert_eq!(base.model.symmetry.rotations.len(), 8);
+        assert_eq!(base.model.symmetry.z_fold(), Some(4));
+        assert!(base.model.symmetry_deviation_m() <= DEFAULT_SAMPLE_SPACING_M);
+        // Piece 2 (a ring under a full layer) keeps its turns about z but not the flip.
+        let piece = m.object("piece_2").unwrap();
+        assert_eq!(piece.model.symmetry.z_fold(), Some(4));
+        assert_eq!(piece.model.symmetry.rotations.len(), 4);
     }
 
     #[test]
