@@ -5,8 +5,8 @@
 //! - operator input stops mid-segment (the scripted operator process dies): the arm halts
 //!   within 0.2 s; when input resumes (the harness, with `--respawn`, starts a new operator) the
 //!   segment continues and the episode succeeds;
-//! - the planner is killed mid-run (with `--respawn`): the harness restarts it, and the run
-//!   carries on (a plan asked for while it is down ends TAMP_FAILURE, not a lost episode).
+//! - the planner is killed mid-run (`--respawn --respawn-delay-s 2`): the episodes that need a
+//!   plan while it is down end TAMP_FAILURE (not lost), and the run carries on once it is back.
 //!
 //! Each test moves its thread into a private network namespace with only loopback (which needs
 //! root, as `scripts/netns-run` does) before it starts the harness, and watches the run with its
@@ -272,7 +272,7 @@ fn the_arm_halts_within_0_2_s_when_operator_input_stops_and_the_segment_resumes_
 }
 
 #[test]
-fn a_killed_planner_is_restarted_and_the_run_carries_on() {
+fn a_killed_planner_gives_tamp_failures_until_it_is_back_and_the_run_carries_on() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let mut node = peer();
     let status: Subscription<msg::FleetStatus> = node
@@ -282,16 +282,24 @@ fn a_killed_planner_is_restarted_and_the_run_carries_on() {
             &qos::latched(),
         )
         .unwrap();
+    // The planner is restarted 2 s after it dies; meanwhile a gate's plan request goes
+    // unanswered for plan_timeout_s (1 s) and the episode is a TAMP_FAILURE.
     let (h, out) = start(
         "planner-restart",
         &[
             "--robots",
             "1",
             "--episodes",
-            "2",
+            "5",
             "--respawn",
+            "--respawn-delay-s",
+            "2",
             "--time-scale",
             "3",
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:plan_timeout_s:=1.0",
             // Not under test here: a loaded CI host must not lose the robot to a stall.
             "--node-arg",
             "teleop_gate:-p",
@@ -299,9 +307,13 @@ fn a_killed_planner_is_restarted_and_the_run_carries_on() {
             "teleop_gate:robot_lost_timeout_s:=2.0",
         ],
     );
-    // While the first episode is with the operator (its plan done), the planner dies.
+    // The first episode's human segment ends (the operator is released): the planner dies
+    // before the next episode (reset, then plan) asks it for a plan.
     status_where(&status, "robot_0 holding the operator", STEP, |s| {
         s.active_robot == "robot_0"
+    });
+    status_where(&status, "robot_0 released", STEP, |s| {
+        s.active_robot.is_empty()
     });
     let planner = pid_of(&h.stderr(), "tamp_planner");
     kill(planner, Signal::SIGKILL).unwrap();
@@ -313,16 +325,27 @@ fn a_killed_planner_is_restarted_and_the_run_carries_on() {
         "{}",
         f.stderr
     );
-    // Both episodes ran to an outcome the gate gave (a plan asked for while the planner was
-    // down is a TAMP_FAILURE, never a lost episode); the second planned on the new planner.
+    // Every episode ended with an outcome from the gate: the first (planned before the kill)
+    // and the last (after the restart) succeeded, the next ones (each ends after the 1 s plan
+    // timeout: two or three fall in the 2 s the planner is down) were TAMP_FAILUREs, and none
+    // was lost to the system.
     let line = last_json(&f.stdout);
-    assert_eq!(line["episodes"], 2, "{line}");
+    assert_eq!(line["episodes"], 5, "{line}");
     let eps = episodes(&out);
-    for e in &eps {
-        let o = e["outcome"].as_str().unwrap_or("");
-        assert!(o == "SUCCESS" || o == "TAMP_FAILURE", "{e}");
-    }
-    assert_eq!(eps[1]["outcome"], "SUCCESS", "{eps:?}");
+    let outcomes: Vec<&str> = eps
+        .iter()
+        .map(|e| e["outcome"].as_str().unwrap_or(""))
+        .collect();
+    assert!(
+        outcomes
+            .iter()
+            .all(|o| *o == "SUCCESS" || *o == "TAMP_FAILURE"),
+        "{outcomes:?}"
+    );
+    assert_eq!(outcomes[0], "SUCCESS", "{outcomes:?}");
+    eprintln!("outcomes: {outcomes:?}");
+    assert_eq!(outcomes[4], "SUCCESS", "{outcomes:?}");
+    assert!(outcomes.contains(&"TAMP_FAILURE"), "{outcomes:?}");
     assert!(f.status.success(), "{}: {}", f.status, f.stderr);
     let _ = std::fs::remove_dir_all(out);
 }

@@ -372,6 +372,11 @@ fn wait_until_up(
 
 /// Handles nodes that exited: report, restart or retire, or end the run.
 fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
+    if state.borrow().stop.is_none() {
+        for (name, e) in sup.restart_due() {
+            state.borrow_mut().stop = Some(Stop::Fatal(format!("restarting {name} failed: {e}")));
+        }
+    }
     for exit in sup.poll() {
         let (role, robot, restarts) = {
             let n = &sup.nodes[exit.index];
@@ -396,17 +401,17 @@ fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
             st.gate_deaths[i as usize] += 1;
         }
         if o.respawn && restarts < MAX_RESTARTS {
-            drop(st);
-            match sup.restart(exit.index) {
-                Ok(()) => state
-                    .borrow_mut()
-                    .notes
-                    .push(format!("{report}; restarted (--respawn)")),
-                Err(e) => {
-                    state.borrow_mut().stop =
-                        Some(Stop::Fatal(format!("{report}; restarting it failed: {e}")))
-                }
+            st.notes.push(format!("{report}; restarted (--respawn)"));
+            if o.respawn_delay_s > 0.0 {
+                eprintln!(
+                    "harness: restarting {} in {} s (--respawn-delay-s)",
+                    exit.name, o.respawn_delay_s
+                );
             }
+            sup.schedule_restart(
+                exit.index,
+                Instant::now() + Duration::from_secs_f64(o.respawn_delay_s),
+            );
             continue;
         }
         match (robot, role) {

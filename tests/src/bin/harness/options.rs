@@ -64,6 +64,8 @@ pub struct Options {
     pub only: Vec<String>,
     /// Restart a node that exits while the run goes on (as launch's `respawn`).
     pub respawn: bool,
+    /// Wait this long before restarting (as launch's `respawn_delay`) (s).
+    pub respawn_delay_s: f64,
     /// Ask the gates to record, and start the recorders (when `bags` has a `recorder`).
     pub record: bool,
     /// Longest wait for every node to come up (s).
@@ -88,6 +90,7 @@ impl Default for Options {
             up: false,
             only: Vec::new(),
             respawn: false,
+            respawn_delay_s: 0.0,
             record: false,
             startup_timeout_s: 60.0,
             node_args: Vec::new(),
@@ -155,6 +158,7 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
   --time-limit-s T     time limit of each episode, > 0 (default 600)
   --record             gates record and recorders run (needs the bags recorder)
   --respawn            restart a node that exits during the run (as launch's respawn)
+  --respawn-delay-s T  wait T s before restarting it (default 0)
   --startup-timeout-s T  longest wait for the nodes to come up (default 60)
   --node-arg ROLE:ARG  append ARG to ROLE's --ros-args (repeat; e.g.
                        --node-arg teleop_gate:-p --node-arg teleop_gate:human_timeout_s:=60)
@@ -284,6 +288,13 @@ where
                     return Err(bad(&name, &v, "must be > 0"));
                 }
             }
+            "--respawn-delay-s" => {
+                let v = value(&name)?;
+                o.respawn_delay_s = parse_num(&name, &v)?;
+                if !(o.respawn_delay_s.is_finite() && (0.0..=3600.0).contains(&o.respawn_delay_s)) {
+                    return Err(bad(&name, &v, "must be in [0, 3600]"));
+                }
+            }
             "--record" => o.record = true,
             "--respawn" => o.respawn = true,
             "--up" => o.up = true,
@@ -374,6 +385,8 @@ mod tests {
             "90",
             "--record",
             "--respawn",
+            "--respawn-delay-s",
+            "2.5",
             "--only",
             "sim_robot,fleet_queue",
             "--node-arg",
@@ -391,6 +404,7 @@ mod tests {
         assert_eq!(o.time_scale, 2.5);
         assert_eq!(o.time_limit_s, 90.0);
         assert!(o.record && o.respawn && !o.up);
+        assert_eq!(o.respawn_delay_s, 2.5);
         assert!(o.starts("sim_robot") && !o.starts("teleop_gate"));
         assert_eq!(
             o.extra_args("teleop_gate"),
@@ -413,6 +427,7 @@ mod tests {
         assert!(err(&["--time-scale", "0"]).contains("(0, 1000]"));
         assert!(err(&["--time-scale", "NaN"]).contains("(0, 1000]"));
         assert!(err(&["--time-limit-s", "-1"]).contains("> 0"));
+        assert!(err(&["--respawn-delay-s", "-1"]).contains("[0, 3600]"));
         assert!(err(&["--task", "../x"]).contains("letters"));
         assert!(err(&["--only", "sim_robot,gate"]).contains("unknown role `gate`"));
         assert!(err(&["--node-arg", "nope"]).contains("ROLE:ARG"));

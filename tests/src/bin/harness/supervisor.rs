@@ -104,6 +104,8 @@ pub struct Supervisor {
     log_dir: PathBuf,
     /// `setpriv`, which sets the parent-death signal before it executes the node.
     setpriv: Option<PathBuf>,
+    /// Restarts waiting for their time: (node index, when).
+    scheduled: Vec<(usize, Instant)>,
 }
 
 fn find_in_path(exe: &str) -> Option<PathBuf> {
@@ -128,6 +130,7 @@ impl Supervisor {
             nodes: Vec::new(),
             log_dir,
             setpriv,
+            scheduled: Vec::new(),
         }
     }
 
@@ -194,6 +197,26 @@ impl Supervisor {
         n.started = Instant::now();
         n.restarts += 1;
         Ok(())
+    }
+
+    /// Restarts node `index` at `at` (see [`Supervisor::restart_due`]).
+    pub fn schedule_restart(&mut self, index: usize, at: Instant) {
+        self.scheduled.push((index, at));
+    }
+
+    /// Restarts the scheduled nodes whose time has come; returns the failures.
+    pub fn restart_due(&mut self) -> Vec<(String, io::Error)> {
+        let now = Instant::now();
+        let (due, later): (Vec<_>, Vec<_>) =
+            self.scheduled.drain(..).partition(|(_, at)| *at <= now);
+        self.scheduled = later;
+        due.into_iter()
+            .filter_map(|(index, _)| {
+                self.restart(index)
+                    .err()
+                    .map(|e| (self.nodes[index].command.name(), e))
+            })
+            .collect()
     }
 
     /// The nodes that exited since the last call.
