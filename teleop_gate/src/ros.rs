@@ -322,11 +322,14 @@ pub fn result_msg(
     }
 }
 
-/// The bag directory of an episode: `<bag_root>/<task>/<robot>/<sequence>`, where the episode
-/// id is `<robot>/<sequence>` (the recorder writes there).
+/// The bag directory of an episode: `<bag_root>/<task>/<robot>/<robot>-<sequence>`, the episode
+/// id `<robot>/<sequence>` made one path component, as the recorder writes it.
 pub fn bag_path(bag_root: &str, task: &str, robot: &str, sequence: u32) -> String {
     let root = bag_root.trim_end_matches('/');
-    format!("{root}/{task}/{robot}/{sequence:04}")
+    // The recorder's layout (bags::recorder::path_component): the episode id `robot_0/0003` as one
+    // path component, `robot_0-0003`.
+    let episode = episode_id(robot, sequence).replace('/', "-");
+    format!("{root}/{task}/{robot}/{episode}")
 }
 
 /// The episode id: `<robot>/<sequence>`, e.g. `robot_0/0003`.
@@ -546,7 +549,7 @@ mod tests {
         assert_eq!(episode_id("robot_0", 3), "robot_0/0003");
         assert_eq!(
             bag_path("/data/bags/", "square", "robot_0", 3),
-            "/data/bags/square/robot_0/0003"
+            "/data/bags/square/robot_0/robot_0-0003"
         );
         assert_eq!(
             literal_from_msg(&lit("Attached", &["a", "b"], true)),

@@ -161,7 +161,7 @@ fn spec() -> NodeSpec {
             .range_f64(0.1, 100.0)
             .describe("run_episode feedback rate (also sent on every phase change)"),
         ParamDecl::string("bag_root", "bags")
-            .describe("result.bag_path = <bag_root>/<task>/<robot>/<sequence> when the goal records"),
+            .describe("result.bag_path = <bag_root>/<task>/<robot>/<robot>-<sequence> when the goal records"),
         ParamDecl::string("base_frame_id", "panda_link0")
             .describe("frame_id of the twists sent to the OSC"),
     ])
