@@ -234,7 +234,10 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
         result.human_steps > 20 && result.episode_steps > result.human_steps,
         "{result:?}"
     );
-    assert_eq!(result.bag_path, "/tmp/gate_test_bags/square/robot_0/robot_0-0000");
+    assert_eq!(
+        result.bag_path,
+        "/tmp/gate_test_bags/square/robot_0/robot_0-0000"
+    );
     assert_eq!(peer.releases.len(), 1);
     assert!(!peer.releases[0].1.demo_completed);
     assert_eq!(
