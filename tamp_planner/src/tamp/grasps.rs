@@ -30,8 +30,8 @@ pub const MAX_DEPTH_M: f64 = 0.02;
 /// Tilts of box grasps about the closing axis, rad (0 first; tilted grasps reach objects whose
 /// straight approach puts the hand into a neighbour, e.g. a nut handle pointing at the peg).
 pub const TILTS_RAD: [f64; 3] = [0.0, 0.4, -0.4];
-/// A part is elongated (and gets tilted grasps) when its extent along the hand's x is at least
-/// this many times its half width between the fingers.
+/// A box part is elongated (and gets tilted grasps) when its largest half extent is at least
+/// this many times its smallest.
 pub const ELONGATED_RATIO: f64 = 1.5;
 
 /// A grasp of an object.
@@ -85,8 +85,8 @@ pub fn grasp_candidates(object: &ObjectDef) -> Vec<GraspCandidate> {
                                 if span == 0.0 && along != 0.0 {
                                     continue;
                                 }
-                                // Tilts only along elongated parts (handles, walls).
-                                let tilts = if h[l] >= ELONGATED_RATIO * h[c] {
+                                // Tilts only on elongated parts (handles, walls; not cubes).
+                                let tilts = if h.max() >= ELONGATED_RATIO * h.min() {
                                     &TILTS_RAD[..]
                                 } else {
                                     &TILTS_RAD[..1]
