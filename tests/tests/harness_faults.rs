@@ -223,19 +223,44 @@ fn the_arm_halts_within_0_2_s_when_operator_input_stops_and_the_segment_resumes_
     status_where(&status, "robot_0 holding the operator", STEP, |s| {
         s.active_robot == "robot_0"
     });
-    // Let the operator get going, then cut its input mid-segment: the operator process dies
-    // (its input stops at once) and the harness starts a new one (the input comes back).
-    std::thread::sleep(Duration::from_millis(1500));
+    // Cut the operator's input mid-segment: as soon as it is moving the arm (the TCP has left
+    // its hand-off pose by 5 mm; a whole Square insertion takes about 1.5 s, so a fixed wait
+    // could miss the segment), the operator process dies (its input stops at once) and the
+    // harness starts a new one (the input comes back).
     let operator = pid_of(&h.stderr(), "scripted_operator");
+    let position = |p: &PoseStamped| [p.pose.position.x, p.pose.position.y, p.pose.position.z];
+    // Poses queued during the TAMP motion before the grant are not the hand-off pose.
     while ee.take().ok().flatten().is_some() {}
+    let t0 = Instant::now();
+    let mut handoff: Option<[f64; 3]> = None;
+    loop {
+        assert!(
+            t0.elapsed() < STEP,
+            "the operator never moved the arm after the grant"
+        );
+        let Ok(Some((p, _))) = ee.take() else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        let q = position(&p);
+        let start = *handoff.get_or_insert(q);
+        if (0..3)
+            .map(|k| (q[k] - start[k]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            > 5e-3
+        {
+            break;
+        }
+    }
     kill(operator, Signal::SIGKILL).unwrap();
+    while ee.take().ok().flatten().is_some() {}
     let stopped = Instant::now();
     // Poses for 0.6 s: (time since the input stopped, position).
     let mut poses = Vec::new();
     while stopped.elapsed() < Duration::from_millis(600) {
         if let Ok(Some((p, _))) = ee.take() {
-            let q = p.pose.position;
-            poses.push((stopped.elapsed(), [q.x, q.y, q.z]));
+            poses.push((stopped.elapsed(), position(&p)));
         } else {
             std::thread::sleep(Duration::from_millis(1));
         }
