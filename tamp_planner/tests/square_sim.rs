@@ -260,3 +260,84 @@ fn square_plan_executes_on_the_simulator_seed_0() {
 fn square_plan_executes_on_the_simulator_seed_7() {
     run_square(7);
 }
+
+/// The scripted operator's `attach` from where the plan hands over (the planner's pre-attach
+/// pose with the planner's grasp), as the fleet harness runs it.
+fn operator_after_handoff(
+    task: &str,
+    seed: u64,
+    max_steps: u64,
+) -> (sim_robot::operator::trial::TrialResult, [f64; 7]) {
+    use sim_robot::operator::trial::run_trial;
+    use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator};
+    let (mut sim, _, _) = execute_until_human(task, seed);
+    let mut q = [0.0; 7];
+    q.copy_from_slice(&sim.joint_state().position[..7]);
+    let def = sim.task().clone();
+    let goal = def
+        .attachments()
+        .into_iter()
+        .next()
+        .expect("an attach goal");
+    let mut human = ScriptedOperator::new(def, HumanModel::default(), seed).unwrap();
+    let r = run_trial(
+        &mut sim,
+        &mut human,
+        NeededAction::Attach,
+        Some((goal.0.as_str(), goal.1.as_str())),
+        max_steps,
+    )
+    .unwrap();
+    (r, q)
+}
+
+/// Regression: Square hand-offs whose IK put joint 2 within 0.003-0.12 rad of its limit (seeds
+/// 200 and 203) blocked the operator's descent onto the peg on every try (the OSC cannot move
+/// the hand through a joint limit), so the fleet harness saw 120 s human timeouts. The hand-off
+/// configuration now keeps `HANDOFF_LIMIT_MARGIN_RAD` from every limit, and the scripted
+/// operator inserts the nut in a human-sized number of steps.
+#[test]
+fn square_handoffs_keep_off_joint_limits_and_the_operator_inserts_the_nut() {
+    let sim = Simulator::builtin(SimConfig::default(), "square", 0, NoiseLevel::None).unwrap();
+    let bounds =
+        tamp_planner::motion::space::JointBounds::from_chain(&sim.world().panda().arm).unwrap();
+    let margin = tamp_planner::tamp::streams::HANDOFF_LIMIT_MARGIN_RAD;
+    for seed in [200, 203] {
+        let (r, q) = operator_after_handoff("square", seed, 400);
+        for (j, v) in q.iter().enumerate() {
+            assert!(
+                *v >= bounds.lower[j] + margin - 1e-3 && *v <= bounds.upper[j] - margin + 1e-3,
+                "seed {seed}: joint {} at {v} rad is within {margin} rad of a limit",
+                j + 1
+            );
+        }
+        assert!(r.success, "seed {seed}: {r:?}");
+        let steps = r.effect_steps.unwrap();
+        assert!(steps < 150, "seed {seed}: {steps} steps to insert");
+    }
+}
+
+/// Sweep of the operator's Square `attach` after the planner's hand-off for `TAMP_SWEEP_SEEDS`
+/// seeds (default 20) from seed 200; prints each trial and the mean.
+#[test]
+#[ignore = "a sweep: run with --run-ignored all and look at the printed figures"]
+fn sweep_operator_after_handoff_square() {
+    let n: u64 = std::env::var("TAMP_SWEEP_SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    let mut steps = Vec::new();
+    for seed in 200..200 + n {
+        let (r, _) = operator_after_handoff("square", seed, 600);
+        eprintln!(
+            "seed {seed}: success {} effect {:?} done {:?} stats {:?}",
+            r.success, r.effect_steps, r.done_steps, r.stats
+        );
+        steps.extend(r.effect_steps.filter(|_| r.success));
+    }
+    let mean = steps.iter().sum::<u64>() as f64 / steps.len().max(1) as f64;
+    eprintln!(
+        "{} of {n} inserted, mean {mean:.1} steps to the effect",
+        steps.len()
+    );
+}

@@ -495,6 +495,7 @@ impl<'a> Streams<'a> {
             })
     }
 
+    #[allow(clippy::too_many_arguments)] // one private helper; the arguments are the IK problem
     fn ik(
         &self,
         world: &CollisionWorld,
@@ -503,6 +504,7 @@ impl<'a> Streams<'a> {
         seed_q: &ArmConfig,
         rng_seed: u64,
         accept_near: Option<&ArmConfig>,
+        limit_margin_rad: f64,
     ) -> Option<ArmConfig> {
         let mut checker = self.checker(world, finger_m);
         let mut solver = IkSolver::new(
@@ -519,6 +521,7 @@ impl<'a> Streams<'a> {
                 let q: ArmConfig = q.try_into().expect("7 joints");
                 accept_near.is_none_or(|n| distance(n, &q) < MAX_APPROACH_RAD)
                     && self.motion.bounds.check(&q).is_ok()
+                    && within_margin(&self.motion.bounds, &q, limit_margin_rad)
                     && checker.is_valid(&q)
             })
             .ok()?;
@@ -535,9 +538,25 @@ impl<'a> Streams<'a> {
             self.world_with_object_at(o, &p.pose)?
         };
         let tcp = p.pose * g.tcp_t_obj.inverse();
-        let q = self.ik(&world, OPEN_FINGER_M, &tcp, &self.scene.q0, call.seed, None)?;
+        let q = self.ik(
+            &world,
+            OPEN_FINGER_M,
+            &tcp,
+            &self.scene.q0,
+            call.seed,
+            None,
+            0.0,
+        )?;
         let pre_tcp = Translation3::new(0.0, 0.0, APPROACH_HEIGHT_M) * tcp;
-        let pre = self.ik(&world, OPEN_FINGER_M, &pre_tcp, &q, call.seed ^ 1, Some(&q))?;
+        let pre = self.ik(
+            &world,
+            OPEN_FINGER_M,
+            &pre_tcp,
+            &q,
+            call.seed ^ 1,
+            Some(&q),
+            0.0,
+        )?;
         // The straight joint-space approach: collision-free with open fingers, and close to
         // the Cartesian line.
         let mut checker = self.checker(&world, OPEN_FINGER_M);
@@ -565,7 +584,19 @@ impl<'a> Streams<'a> {
         }
         let world = self.held_world(&g)?;
         let tcp = p.pose * g.tcp_t_obj.inverse();
-        let q = self.ik(&world, g.finger_m, &tcp, &self.scene.q0, call.seed, None)?;
+        // The operator takes over here and moves the hand by end-effector twists: a
+        // configuration at a joint limit would stop the arm in some directions, and the human
+        // step would fail for reasons the human cannot see (regression: Square hand-offs with
+        // joint 2 within 0.003 rad of its limit were blocked on every try).
+        let q = self.ik(
+            &world,
+            g.finger_m,
+            &tcp,
+            &self.scene.q0,
+            call.seed,
+            None,
+            HANDOFF_LIMIT_MARGIN_RAD,
+        )?;
         Some(vec![Value::Conf(Arc::new(ConfValue { q, pre: None }))])
     }
 
@@ -801,4 +832,19 @@ impl StreamEvaluator for Streams<'_> {
             _ => 1e-5,
         }
     }
+}
+
+/// Margin from every joint limit that a hand-off configuration (where the operator or policy
+/// takes over with end-effector twists) keeps, rad.
+pub const HANDOFF_LIMIT_MARGIN_RAD: f64 = 0.3;
+
+/// Whether every joint of `q` is at least `margin_rad` inside `bounds`.
+fn within_margin(
+    bounds: &crate::motion::space::JointBounds,
+    q: &ArmConfig,
+    margin_rad: f64,
+) -> bool {
+    q.iter()
+        .zip(bounds.lower.iter().zip(bounds.upper.iter()))
+        .all(|(&v, (&lo, &hi))| v >= lo + margin_rad && v <= hi - margin_rad)
 }
