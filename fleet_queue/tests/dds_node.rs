@@ -45,7 +45,17 @@ fn two_robots_are_served_in_fifo_order_input_reaches_only_the_active_one_and_los
         ("robot_1".to_owned(), RobotStatus::TAMP),
     ]);
     let done = AtomicBool::new(false);
+    // Stops the heartbeat thread however the scope's body ends: on a failed assertion too,
+    // or `thread::scope` would wait forever for the thread and the test would hang instead of
+    // reporting the failure (regression: a failure showed as a 300 s nextest kill).
+    struct StopOnDrop<'a>(&'a AtomicBool);
+    impl Drop for StopOnDrop<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::SeqCst);
+        }
+    }
     std::thread::scope(|scope| {
+        let _stop = StopOnDrop(&done);
         scope.spawn(|| {
             while !done.load(Ordering::SeqCst) {
                 let now: Vec<_> = beating.lock().unwrap().clone();
@@ -160,8 +170,17 @@ fn two_robots_are_served_in_fifo_order_input_reaches_only_the_active_one_and_los
             to_r1 = drain_twists(&r1.twist);
         }
         to_r0.extend(drain_twists(&r0.twist));
+        // The twist sent while nobody was active may reach the queue after the enqueue call
+        // (a topic and a service are separate readers, with no order between them), so robot_0
+        // may get it, but only first: one writer's samples arrive in order. Anything else, or
+        // anything after the release, is input not meant for robot_0 (regression: the test
+        // failed on `[(-1.0, 1), (0.5, 100)]`, a correct routing).
+        let own = match to_r0.first() {
+            Some(&(-1.0, 1)) => &to_r0[1..],
+            _ => &to_r0[..],
+        };
         assert!(
-            to_r0.iter().all(|&m| m == (0.5, 100)),
+            !own.is_empty() && own.iter().all(|&m| m == (0.5, 100)),
             "robot_0 got input not meant for it: {to_r0:?}"
         );
         assert!(
