@@ -304,6 +304,15 @@ pub fn object_state_to_msg(name: &str, kind: &str, pose: &Pose) -> ObjectState {
     }
 }
 
+/// A `builtin_interfaces/Time` from nanoseconds since the epoch (of whatever clock gave them):
+/// seconds floored, so the nanoseconds are always in `0..1e9`, saturating at `i32::MAX` s.
+pub fn time_from_nanos(nanos: i64) -> Time {
+    Time {
+        sec: i32::try_from(nanos.div_euclid(1_000_000_000)).unwrap_or(i32::MAX),
+        nanosec: u32::try_from(nanos.rem_euclid(1_000_000_000)).unwrap_or(0),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -458,5 +467,15 @@ mod tests {
             object_poses_from_msg(&dup).unwrap_err(),
             ConvertError::Duplicate { what: "object", .. }
         ));
+    }
+
+    #[test]
+    fn times_from_nanos_floor_the_seconds_and_saturate() {
+        let t = time_from_nanos(1_500_000_000);
+        assert_eq!((t.sec, t.nanosec), (1, 500_000_000));
+        let t = time_from_nanos(-1);
+        assert_eq!((t.sec, t.nanosec), (-1, 999_999_999));
+        let t = time_from_nanos(i64::MAX);
+        assert_eq!(t.sec, i32::MAX);
     }
 }

@@ -250,6 +250,12 @@ impl RosNode {
             .expect("RosNode::node is only taken in Drop")
     }
 
+    /// The node's clock now (`/clock` under `use_sim_time`, else the system clock) as a
+    /// message stamp.
+    pub fn stamp_now(&self) -> ros2_interfaces_jazzy_serde::builtin_interfaces::msg::Time {
+        crate::convert::time_from_nanos(self.node().time_now().to_nanos())
+    }
+
     /// The ros2-client node, mutably.
     pub fn node_mut(&mut self) -> &mut Node {
         self.node

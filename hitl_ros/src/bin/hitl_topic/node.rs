@@ -260,10 +260,8 @@ where
 }
 
 fn ros_stamp(node: &RosNode) -> (i32, u32) {
-    let nanos = node.node().time_now().to_nanos();
-    let sec = i32::try_from(nanos.div_euclid(1_000_000_000)).unwrap_or(i32::MAX);
-    let nanosec = u32::try_from(nanos.rem_euclid(1_000_000_000)).unwrap_or(0);
-    (sec, nanosec)
+    let t = node.stamp_now();
+    (t.sec, t.nanosec)
 }
 
 fn publish<M>(

@@ -404,11 +404,7 @@ fn handoff_seed(seed: u64, n: u64) -> u64 {
 }
 
 fn stamp(node: &RosNode) -> Time {
-    let nanos = node.node().time_now().to_nanos();
-    Time {
-        sec: i32::try_from(nanos.div_euclid(1_000_000_000)).unwrap_or(i32::MAX),
-        nanosec: u32::try_from(nanos.rem_euclid(1_000_000_000)).unwrap_or(0),
-    }
+    node.stamp_now()
 }
 
 struct Outputs {
