@@ -13,18 +13,15 @@
 //! A node's `main`, start to finish:
 //!
 //! ```no_run
-//! use hitl_ros::{config::{self, NodeSpec, Startup}, isolation::Isolation, node, params::ParamDecl, qos};
+//! use hitl_ros::{config::NodeSpec, isolation::Isolation, node, params::ParamDecl, qos};
 //! use ros2_interfaces_jazzy_serde::sensor_msgs::msg::JointState;
 //! use ros2_client::MessageTypeName;
 //!
 //! fn main() -> anyhow::Result<()> {
 //!     let spec = NodeSpec::new("sim_robot", "Simulated Panda.")
 //!         .param(ParamDecl::double("rate_hz", 20.0).units("Hz").range_f64(1.0, 1000.0).describe("Control rate."));
-//!     let config = match config::init(&spec)? {
-//!         Startup::Help(text) => { print!("{text}"); return Ok(()); }
-//!         Startup::Run(config) => config,
-//!     };
-//!     node::init_logging(config.log());
+//!     // `--help` prints the parameters and ends here; otherwise the logger is installed.
+//!     let Some(config) = node::start(&spec)? else { return Ok(()) };
 //!     let rate_hz = config.params().f64("rate_hz")?;
 //!     let mut node = node::create_node(&config, Isolation::FromEnv)?;
 //!     let joint_states = node.create_publisher::<JointState>(
@@ -50,7 +47,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::{
-    config::{LogConfig, NodeConfig},
+    config::{self, InitError, LogConfig, NodeConfig, NodeSpec, Startup},
     isolation::{self, Isolation, IsolationError},
     names::NameError,
     params::{self, Params},
@@ -456,6 +453,22 @@ pub const DISCOVERY_RECHECK: std::time::Duration = std::time::Duration::from_mil
 /// The crates whose logs `--disable-external-lib-logs` silences (and that log at warn and above
 /// unless a `--log-level` rule names them).
 pub const EXTERNAL_LOG_TARGETS: [&str; 3] = ["rustdds", "ros2_client", "mio"];
+
+/// The usual start of a node's `main`: reads the command line ([`config::init`]); on `--help`
+/// prints the help and returns `None` (the node then exits successfully); otherwise installs the
+/// logger ([`init_logging`]) and returns the configuration.
+pub fn start(spec: &NodeSpec) -> Result<Option<NodeConfig>, InitError> {
+    match config::init(spec)? {
+        Startup::Help(text) => {
+            print!("{text}");
+            Ok(None)
+        }
+        Startup::Run(config) => {
+            init_logging(config.log());
+            Ok(Some(config))
+        }
+    }
+}
 
 /// Installs the process's logger (env_logger on stderr) as the command line asks: the default
 /// level from `--log-level` (else `RUST_LOG`, else info), `--log-level target:=level` rules,

@@ -20,8 +20,8 @@ use std::{process::ExitCode, time::Duration};
 use anyhow::{anyhow, bail, Context as _, Result};
 use futures::{FutureExt as _, StreamExt as _};
 use hitl_ros::{
-    config::{self, NodeConfig, NodeSpec, Startup},
-    node::{from_ros_value, init_logging, recheck_until, to_ros_value, RosNode, DISCOVERY_RECHECK},
+    config::{NodeConfig, NodeSpec},
+    node::{from_ros_value, recheck_until, to_ros_value, RosNode, DISCOVERY_RECHECK},
     params::{ParamDecl, ParamValue},
     qos, testing,
 };
@@ -424,14 +424,9 @@ fn run() -> Result<Done> {
         return Ok(Done::Ok);
     }
     let spec = spec(&mode)?;
-    let config = match config::init(&spec)? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(Done::Ok);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec)? else {
+        return Ok(Done::Ok);
     };
-    init_logging(config.log());
     if config.user_args().len() != 1 {
         bail!(
             "unexpected arguments {:?}; parameters go after --ros-args",

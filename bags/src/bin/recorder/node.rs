@@ -30,9 +30,9 @@ use bags::recorder::{
 use bags::writer::now_ns;
 use bags::EncoderOptions;
 use futures::stream::{self, Stream, StreamExt};
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging};
+use hitl_ros::node::create_node;
 use hitl_ros::params::ParamDecl;
 use hitl_ros::qos;
 use ros2_client::dds::rustdds::dds::ReadError;
@@ -198,14 +198,9 @@ fn log_event(e: &RecorderEvent) {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let out_dir = PathBuf::from(p.str("out_dir")?);
     let robot = match p.str("robot_name")? {
@@ -358,6 +353,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn help_lists_every_parameter() {

@@ -23,9 +23,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use futures::{select, FutureExt, StreamExt};
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging, RosNode};
+use hitl_ros::node::{create_node, RosNode};
 use hitl_ros::params::ParamDecl;
 use hitl_ros::qos;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
@@ -93,14 +93,9 @@ fn stamp(node: &RosNode) -> Time {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let heartbeat_timeout_s = p.f64("heartbeat_timeout_s")?;
     let status_period = Duration::from_secs_f64(1.0 / p.f64("status_rate_hz")?);
@@ -273,6 +268,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn help_lists_the_parameters_with_units() {

@@ -23,9 +23,9 @@ use std::{
 use anyhow::{bail, Context as _, Result};
 use futures::{FutureExt as _, StreamExt as _};
 use hitl_ros::{
-    config::{self, NodeConfig, NodeSpec, Startup},
+    config::{NodeConfig, NodeSpec},
     isolation::Isolation,
-    node::{create_node, init_logging, RosNode},
+    node::{create_node, RosNode},
     params::{ParamDecl, ParamValue, Params},
     qos,
 };
@@ -409,14 +409,9 @@ fn take_flags(config: &mut NodeConfig) -> Result<Vec<String>> {
 
 fn run() -> Result<Done> {
     let spec = spec();
-    let mut config = match config::init(&spec)? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(Done::Ok);
-        }
-        Startup::Run(config) => config,
+    let Some(mut config) = hitl_ros::node::start(&spec)? else {
+        return Ok(Done::Ok);
     };
-    init_logging(config.log());
     let positional = take_flags(&mut config)?;
     let command = positional.first().map(String::as_str);
     if command == Some("types") {
@@ -469,6 +464,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn type_lookup() {

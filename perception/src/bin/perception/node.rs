@@ -20,10 +20,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::convert::{object_state_to_msg, pose_to_msg};
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging};
+use hitl_ros::node::create_node;
 use hitl_ros::params::{ParamDecl, Params};
 use hitl_ros::qos;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::std_msgs::msg::Header;
@@ -409,14 +409,9 @@ fn summary_for(e: &Estimate) -> String {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     camera_position(&p)?;
     let hold_s = p.f64("occluded_hold_s")?;
@@ -546,6 +541,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
     use hitl_tamp_msgs::std_ext::sensor_msgs::msg::PointField as PointFieldMsg;
 
     #[test]

@@ -22,10 +22,10 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use hitl_core::se3::Pose;
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::convert::{object_poses_from_msg, pose_from_msg, twist_to_msg, TwistCmd};
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging, RosNode};
+use hitl_ros::node::{create_node, RosNode};
 use hitl_ros::params::{ParamDecl, Params};
 use hitl_ros::qos;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
@@ -414,14 +414,9 @@ struct Outputs {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let model = human_model(&p)?;
     let seed = u64::try_from(p.i64("seed")?)?;
@@ -643,6 +638,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn help_lists_the_model_parameters_with_units() {

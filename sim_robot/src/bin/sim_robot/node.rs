@@ -16,10 +16,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::convert::twist_from_msg;
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging, RosNode};
+use hitl_ros::node::{create_node, RosNode};
 use hitl_ros::params::{ParamDecl, Params};
 use hitl_ros::qos;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
@@ -323,14 +323,9 @@ fn wall_stamp(node: &RosNode) -> Time {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let noise = NoiseLevel::from_msg(u8::try_from(p.i64("noise_level")?)?)
         .context("noise_level must be 0, 1 or 2")?;
@@ -485,6 +480,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn help_lists_every_parameter_with_units() {

@@ -15,9 +15,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use hitl_ros::config::{self, NodeSpec, Startup};
+use hitl_ros::config::NodeSpec;
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging};
+use hitl_ros::node::create_node;
 use hitl_ros::params::ParamDecl;
 use hitl_ros::qos;
 use hitl_tamp_msgs::srv::{self, PlanTampRequest, PlanTampResponse};
@@ -67,14 +67,9 @@ fn spec() -> NodeSpec {
 type Job = (ros2_client::RmwRequestId, PlanTampRequest, NodeOptions);
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let workers = usize::try_from(p.i64("workers")?)?;
     let dir = p.str("constraints_dir")?;
@@ -185,6 +180,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     #[test]
     fn help_lists_every_parameter() {

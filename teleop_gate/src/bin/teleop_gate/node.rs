@@ -28,10 +28,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use hitl_core::panda::ARM_JOINTS;
 use hitl_core::se3::Pose;
-use hitl_ros::config::{self, NodeConfig, NodeSpec, Startup};
+use hitl_ros::config::{NodeConfig, NodeSpec};
 use hitl_ros::convert::{joint_positions_from_msg, pose_from_msg};
 use hitl_ros::isolation::Isolation;
-use hitl_ros::node::{create_node, init_logging, RosNode};
+use hitl_ros::node::{create_node, RosNode};
 use hitl_ros::params::{ParamDecl, Params};
 use hitl_ros::qos;
 use hitl_tamp_msgs::action::{RunEpisode, RunEpisodeFeedback, RunEpisodeGoal, RunEpisodeResult};
@@ -1478,14 +1478,9 @@ impl Gate {
 }
 
 fn run() -> Result<ExitCode> {
-    let config = match config::init(&spec())? {
-        Startup::Help(text) => {
-            print!("{text}");
-            return Ok(ExitCode::SUCCESS);
-        }
-        Startup::Run(config) => config,
+    let Some(config) = hitl_ros::node::start(&spec())? else {
+        return Ok(ExitCode::SUCCESS);
     };
-    init_logging(config.log());
     let p = config.params().clone();
     let episode_config = episode_config(&p)?;
     // Refuse a bad configuration at start-up, not at the first goal.
@@ -1561,6 +1556,7 @@ pub fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hitl_ros::config::{self, Startup};
 
     fn parsed(args: &[&str]) -> NodeConfig {
         match config::init_from(&spec(), args.iter().copied(), None, |_| unreachable!()).unwrap() {
