@@ -668,3 +668,69 @@ fn good_attach_checks_one_literal_at_a_hypothetical_pose() {
         }
     }
 }
+
+// ---------------------------------------------------------------- placements
+
+/// Every goal's `placement` (the planner's default hand-off) is consistent with the goal: each
+/// attached placement, chained from the fixture (piece 2 on piece 1 in the base, the tool on
+/// the frame in the stand), makes every goal hold, and the pre-attach placement is apart from
+/// the attached one along the given approach.
+#[test]
+fn attach_placements_satisfy_their_goals() {
+    for name in [
+        "three_piece_assembly",
+        "three_piece_assembly_broad",
+        "tool_hang",
+        "tool_hang_broad",
+    ] {
+        for (t, s) in scenes(name) {
+            let pairs = t.attachments();
+            let first = t.attach_placements(&pairs[0].0, &pairs[0].1).unwrap();
+            let second = t.attach_placements(&pairs[1].0, &pairs[1].1).unwrap();
+            assert_eq!(first.len(), 4, "{name}");
+            for a in &first {
+                for b in &second {
+                    let mut ok = s.clone();
+                    let target = s.poses[&pairs[0].1];
+                    let p0 = target * a.attached;
+                    ok.poses.insert(pairs[0].0.clone(), p0);
+                    ok.poses.insert(pairs[1].0.clone(), p0 * b.attached);
+                    let report = t.evaluate(&ok).unwrap();
+                    assert!(report.success, "{name}: {report:?}");
+                    for pl in [a, b] {
+                        let d = pl.pre_attach.translation.vector - pl.attached.translation.vector;
+                        assert!(d.norm() > 0.05, "{name}: approach {d:?}");
+                        assert!(pl.pre_attach.rotation.angle_to(&pl.attached.rotation) < 1e-12);
+                    }
+                }
+            }
+        }
+    }
+    // Tasks without placements have none.
+    let sq = load("square");
+    assert!(sq.attach_placements("square_nut", "square_peg").is_none());
+}
+
+#[test]
+fn a_placement_must_name_points_of_its_goals_objects() {
+    let text = task::BUILTIN_TASK_FILES
+        .iter()
+        .find(|(f, _)| *f == "tool_hang.toml")
+        .unwrap()
+        .1;
+    let bad = text.replace(
+        "placement = { point = \"frame.tip\"",
+        "placement = { point = \"tool.hole\"",
+    );
+    let e = TaskDef::from_toml_str(&bad, "edited.toml").unwrap_err();
+    assert!(
+        e.to_string().contains("placement.point") && e.to_string().contains("\"frame\""),
+        "{e}"
+    );
+    let bad = text.replace(
+        "approach_m = [0.0, 0.0, 0.21], turns = 4",
+        "approach_m = [0.0, 0.0, 0.21], turns = 0",
+    );
+    let e = TaskDef::from_toml_str(&bad, "edited.toml").unwrap_err();
+    assert!(e.to_string().contains("placement.turns"), "{e}");
+}

@@ -380,6 +380,49 @@ pub struct GoalDef {
     pub literal: String,
     /// All must hold.
     pub conditions: Vec<Condition>,
+    /// For an `Attached(object, target)` goal: how the object sits on its target when the
+    /// goal holds, and where the hand brings it before the human's attach (the planner's
+    /// default pre-attach pose until constraints are learned from demonstrations).
+    #[serde(default)]
+    pub placement: Option<AttachPlacementDef>,
+}
+
+/// How the object of an `Attached(object, target)` goal sits on its target (in the target's
+/// frame): `point` of the object at `anchor` of the target plus `offset_m`, the object turned
+/// by `rpy` relative to the target; before the attach, `approach_m` further. `turns` equal
+/// turns about the vertical axis through the anchor give as many equivalent placements (4 for
+/// a square hole).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttachPlacementDef {
+    /// A point of the object: `object` (its origin) or `object.site`.
+    pub point: String,
+    /// A point of the target: `target` or `target.site`.
+    pub anchor: String,
+    /// The object's orientation in the target's frame (URDF roll-pitch-yaw), rad.
+    #[serde(default)]
+    pub rpy: [f64; 3],
+    /// Where `point` sits relative to `anchor` when attached, target frame, metres.
+    #[serde(default)]
+    pub offset_m: [f64; 3],
+    /// From the attached placement to the pre-attach (hand-off) one, target frame, metres.
+    pub approach_m: [f64; 3],
+    /// Equivalent turns about the vertical through the anchor (1: one placement).
+    #[serde(default = "one_turn")]
+    pub turns: u32,
+}
+
+fn one_turn() -> u32 {
+    1
+}
+
+/// One placement of [`AttachPlacementDef`]: the object's pose in the target's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttachPlacement {
+    /// Attached (the goal holds).
+    pub attached: Pose,
+    /// Just before the attach: the pose the planner hands over at.
+    pub pre_attach: Pose,
 }
 
 impl GoalDef {
@@ -825,6 +868,44 @@ impl TaskDef {
         }
         if goal.conditions.is_empty() {
             return Err((gf, "no conditions".into()));
+        }
+        if let Some(pl) = &goal.placement {
+            let pf = format!("{gf}.placement");
+            if lit.predicate != ATTACHED {
+                return Err((pf, "only Attached goals have a placement".into()));
+            }
+            for (key, text, owner) in [
+                ("point", &pl.point, &lit.args[0]),
+                ("anchor", &pl.anchor, &lit.args[1]),
+            ] {
+                let p = PointRef::parse(text).map_err(|r| (format!("{pf}.{key}"), r))?;
+                if p.object != owner.as_str() {
+                    return Err((
+                        format!("{pf}.{key}"),
+                        format!("{text:?} must be a point of {owner:?}"),
+                    ));
+                }
+                if let Some(site) = p.site {
+                    if self.object(owner).and_then(|o| o.site(site)).is_none() {
+                        return Err((
+                            format!("{pf}.{key}"),
+                            format!("{text:?}: {owner:?} has no site {site:?}"),
+                        ));
+                    }
+                }
+            }
+            for (key, v) in [
+                ("rpy", pl.rpy),
+                ("offset_m", pl.offset_m),
+                ("approach_m", pl.approach_m),
+            ] {
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err((format!("{pf}.{key}"), format!("{v:?} must be finite")));
+                }
+            }
+            if pl.turns == 0 {
+                return Err((format!("{pf}.turns"), "must be at least 1".into()));
+            }
         }
         for (c, cond) in goal.conditions.iter().enumerate() {
             let field = format!("{gf}.conditions[{c}]");
@@ -1292,6 +1373,52 @@ impl TaskDef {
                     && l.args[1] == target
             })
         })
+    }
+
+    /// The placements of `Attached(object, target)`'s `placement` (one per turn), object poses
+    /// in the target's frame; `None` when the goal has none. Sites on joint links are taken at
+    /// the joint's initial position.
+    pub fn attach_placements(&self, object: &str, target: &str) -> Option<Vec<AttachPlacement>> {
+        let def = self.attached_goal(object, target)?.placement.as_ref()?;
+        let local = |reference: &str| -> Option<Vector3<f64>> {
+            let p = PointRef::parse(reference).ok()?;
+            let o = self.object(p.object)?;
+            Some(match p.site {
+                None => Vector3::zeros(),
+                Some(site) => {
+                    let (joint, s) = o.site(site)?;
+                    let link = joint.map_or_else(Pose::identity, |j| j.link_pose(j.initial_rad));
+                    (link * s.pose()).translation.vector
+                }
+            })
+        };
+        let point = local(&def.point)?;
+        let anchor = local(&def.anchor)?;
+        let rot = pose_from_xyz_rpy([0.0; 3], def.rpy).rotation;
+        let offset = Vector3::from(def.offset_m);
+        let approach = Vector3::from(def.approach_m);
+        let turns = def.turns.max(1);
+        Some(
+            (0..turns)
+                .map(|k| {
+                    let yaw = UnitQuaternion::from_axis_angle(
+                        &Vector3::z_axis(),
+                        std::f64::consts::TAU * f64::from(k) / f64::from(turns),
+                    );
+                    let r = yaw * rot;
+                    let at = |d: Vector3<f64>| {
+                        Pose::from_parts(
+                            nalgebra::Translation3::from(anchor + yaw * d - r * point),
+                            r,
+                        )
+                    };
+                    AttachPlacement {
+                        attached: at(offset),
+                        pre_attach: at(offset + approach),
+                    }
+                })
+                .collect(),
+        )
     }
 
     /// The `(object, target)` pairs of the task's `Attached` goals, in goal order: the human
