@@ -103,9 +103,25 @@ fn full_teleop_coffee_seats_the_pod_and_closes_the_lid() {
 }
 
 #[test]
-fn attach_inserts_piece_1_and_the_tool_hang_frame() {
+fn full_teleop_three_piece_assembly_stacks_both_pieces_by_their_knobs() {
+    // Seed 2's first grasp is a fumble (the fingers close beside the knob): seen and redone.
+    let mut s = sim("three_piece_assembly", 2);
+    let mut h = human("three_piece_assembly", 2, HumanModel::default());
+    let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 1200).unwrap();
+    assert!(r.success, "{r:?}");
+    assert!(r.stats.fumbles >= 1 && r.stats.missed_grasps >= 1, "{r:?}");
+    let holding = s.task_status().unwrap();
+    let holding = holding.holding();
+    for goal in ["Attached(piece_1, base)", "Attached(piece_2, piece_1)"] {
+        assert!(holding.contains(&goal), "{goal} not in {holding:?}");
+    }
+}
+
+#[test]
+fn attach_inserts_each_piece_and_the_tool_hang_frame() {
     for (task, object, target) in [
         ("three_piece_assembly", "piece_1", "base"),
+        ("three_piece_assembly", "piece_2", "piece_1"),
         ("tool_hang", "frame", "stand"),
     ] {
         let mut s = sim(task, 2);

@@ -211,6 +211,8 @@ const PRE_GRASP_HEIGHT_M: f64 = 0.08;
 const RETREAT_HEIGHT_M: f64 = 0.06;
 /// How far up a blocked insertion is backed off, m.
 const BACK_OFF_M: f64 = 0.02;
+/// A grasp with the hand tilted more than this against the object is redone, rad.
+const GRASP_TILT_TOLERANCE_RAD: f64 = 0.1;
 /// An empty grip: the fingers closed to less than this, m.
 const EMPTY_GRIP_M: f64 = 0.002;
 
@@ -523,9 +525,19 @@ impl ScriptedOperator {
     }
 
     fn start_pick(&mut self, obs: &Observation) {
+        // A fumbled grasp is off along the hand's x axis (across the fingers' width, so they
+        // close beside the part, not on top of it), on the side of the object's fumble
+        // direction (towards the end of the nut's handle).
         let dir = self.grasp_spec().and_then(|g| {
             let o = self.current_object(obs)?;
-            Some(o.rotation * g.fumble_direction_in_object)
+            let tcp = g.tcp(&o, &obs.ee_pose, Vector3::zeros(), 0.0, 0);
+            let hand_x = tcp.rotation * Vector3::x();
+            let toward = o.rotation * g.fumble_direction_in_object;
+            Some(if hand_x.dot(&toward) < 0.0 {
+                -hand_x
+            } else {
+                hand_x
+            })
         });
         let dir = dir.map(|d| Vector3::new(d.x, d.y, 0.0).normalize());
         self.new_attempt(self.pick_tries, self.model.fumble_grasp_offset_m, dir);
@@ -707,7 +719,16 @@ impl ScriptedOperator {
                     if obs.gripper_opening_m < EMPTY_GRIP_M {
                         self.missed(obs);
                     } else if let Some(o) = self.current_object(obs) {
-                        self.grasp = Some(o.inverse() * obs.ee_pose);
+                        let rel = o.inverse() * obs.ee_pose;
+                        // The grasps are top-down on an upright object: a hand tilted against
+                        // the object (the fingers closed on an edge of a pushed, tipped piece)
+                        // is a bad grasp the human sees and redoes.
+                        let tilt = (rel.rotation * Vector3::z()).angle(&-Vector3::z());
+                        if tilt > GRASP_TILT_TOLERANCE_RAD {
+                            self.missed(obs);
+                            return zero;
+                        }
+                        self.grasp = Some(rel);
                         self.grip_opening_m = obs.gripper_opening_m;
                         self.next(Phase::Lift, obs);
                     } else {

@@ -233,9 +233,37 @@ impl TaskSkills {
                 );
             }
             "three_piece_assembly" | "three_piece_assembly_broad" => {
-                // Piece 1 by its knob (a 0.034 cube on top, centre 0.034 above the piece's
-                // frame). Piece 2 (0.12 wide, no handle) does not fit the Panda's 0.08 stroke:
-                // no grasp, no place; its goal is beyond the human here.
+                // Each piece by its knob (a 0.034 cube on top: piece 1's centre 0.034 above the
+                // piece's frame, piece 2's 0.057; piece 2 itself is 0.12 wide, beyond the
+                // Panda's 0.08 stroke).
+                grasps.insert(
+                    s("piece_2"),
+                    GraspSpec {
+                        point_in_object: Vector3::new(0.0, 0.0, 0.057),
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        tcp_above_m: 0.004,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.017,
+                    },
+                );
+                // Piece 2's ring (a 0.04 hole) over piece 1's knob (0.034, 3 mm clearance per
+                // side), resting on piece 1's top: its frame 0.057 above piece 1's. Its bottom
+                // (0.04 under its frame) clears the knob's top (0.051 over piece 1's frame)
+                // with the frame 0.091 above; blocked on the knob, it stops there.
+                places.insert(
+                    (s("piece_2"), s("piece_1")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: FRAC_PI_2,
+                        final_dz_m: 0.057,
+                        clear_dz_m: 0.097,
+                        hover_dz_m: 0.11,
+                        release_dz_m: 0.064,
+                        align_tolerance_m: 0.0015,
+                        search_step_m: 0.002,
+                        anchor_in_target: [0.0; 3],
+                        lid_push_path_in_target: &[],
+                    },
+                );
                 grasps.insert(
                     s("piece_1"),
                     GraspSpec {
