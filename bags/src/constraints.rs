@@ -7,9 +7,15 @@
 //! bag's states are walked in order. A state is one `objects/ground_truth` message with the
 //! latest `ee_pose`, gripper command and `task_state` before it. The learner finds the first
 //! state where `GoodAttach(object, target)` holds, then searches backward for the first state
-//! where the robot holds `object` and the two objects' origins are at least `delta_m` apart,
-//! and logs the object's pose in the target's frame (PreAttach) and in the hand frame
-//! (AttachGrasp) there.
+//! where the robot holds `object` and the two objects' shapes are at least `delta_m` apart
+//! (their clearance, the smallest distance between them, from the task's geometry:
+//! [`crate::clearance`]), and logs the object's pose in the target's frame (PreAttach) and in
+//! the hand frame (AttachGrasp) there.
+//!
+//! δ is a clearance, not a distance between origins: an object's origin may sit anywhere in
+//! it (the Square peg's is at its mid-height, 10 cm below its top), so a δ between origins
+//! can pick a state where the nut is already around the peg, a pose the planner cannot carry
+//! the nut into.
 //!
 //! `GoodAttach` is `hitl_core::task::TaskDef::good_attach` on the state's object poses (robot
 //! base frame turned into the world frame with the task's `robot_base`), or the recorded
@@ -31,6 +37,7 @@ use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::std_msgs::msg::Float64MultiArra
 use serde::{Deserialize, Serialize};
 
 use crate::cdr;
+use crate::clearance::ShapeCover;
 use crate::reader::{BagReader, ReadError};
 
 /// The `format` of the constraints file.
@@ -102,7 +109,8 @@ pub struct ConstraintsFile {
     pub format: String,
     /// The task.
     pub task: String,
-    /// The separation δ used, m.
+    /// The clearance δ used: the smallest distance between the two objects' shapes at the
+    /// pre-contact states, m.
     pub delta_m: f64,
     /// One entry per attach action with at least one demo.
     pub actions: Vec<ActionConstraints>,
@@ -331,7 +339,29 @@ fn good_attach(task: &TaskDef, base: &Pose, s: &State, object: &str, target: &st
         .unwrap_or(false)
 }
 
-/// Learns the constraints of `task` from `bags` with separation `delta_m`.
+/// The shapes of an attachment's two objects (joints at the task's initial positions: a bag
+/// carries no joint positions).
+struct Geometry {
+    object: ShapeCover,
+    target: Vec<(Pose, hitl_core::geometry::Shape)>,
+}
+
+impl Geometry {
+    fn of(task: &TaskDef, object: &str, target: &str) -> Option<Self> {
+        let joints = task.initial_joint_positions();
+        let object = ShapeCover::new(&task.object(object)?.shapes_at(&joints)).ok()?;
+        let target = task.object(target)?.shapes_at(&joints);
+        (!object.is_empty() && !target.is_empty()).then_some(Self { object, target })
+    }
+
+    /// The clearance between the object at `object` and the target at `target` (same frame).
+    fn clearance_m(&self, object: &Pose, target: &Pose) -> f64 {
+        self.object.clearance_m(object, &self.target, target)
+    }
+}
+
+/// Learns the constraints of `task` from `bags` with clearance `delta_m` (the smallest
+/// distance between the object's and the target's shapes at the pre-contact state).
 pub fn learn(task_name: &str, bags: &[PathBuf], delta_m: f64) -> Result<Learned, LearnError> {
     if !delta_m.is_finite() || delta_m < 0.0 {
         return Err(LearnError::Delta(delta_m));
@@ -453,15 +483,19 @@ fn learn_bag(
                 skipped.push(no("GoodAttach never holds in the segment"));
                 continue;
             };
+            let Some(geometry) = Geometry::of(task, &object, &target) else {
+                skipped.push(no("the task has no shapes for the object or the target"));
+                continue;
+            };
             let found = window[..first].iter().rev().find(|s| {
                 let (Some(o), Some(t)) = (s.objects.get(&object), s.objects.get(&target)) else {
                     return false;
                 };
-                held(s, &object) && (o.translation.vector - t.translation.vector).norm() >= delta_m
+                held(s, &object) && geometry.clearance_m(o, t) >= delta_m
             });
             let Some(s) = found else {
                 skipped.push(no(
-                    "no earlier state of the segment holds the object at least delta_m from the target",
+                    "no earlier state of the segment holds the object with at least delta_m clearance from the target",
                 ));
                 continue;
             };
@@ -519,7 +553,7 @@ pub mod scripted {
             Self {
                 offset_xy_m: [0.004, -0.003],
                 yaw_rad: 0.3,
-                start_z_m: 1.0025,
+                start_z_m: 1.0525,
                 end_z_m: 0.855,
                 step_m: 0.005,
                 grasp: Pose::from_parts(
@@ -703,12 +737,13 @@ mod tests {
         let script = Script::default();
         let (g_xyz, g_q) = pose_to_xyz_quat_xyzw(&script.grasp);
         for (k, off) in offsets.iter().enumerate() {
-            // Descending 5 mm a state from z = 1.0025, GoodAttach (z < 0.87) first holds at
-            // 0.8675; backward, the first state at least 5 cm from the peg origin (z 0.85) is at
-            // z = 0.9025 (0.8975 is 4.75 cm away).
+            // Descending 5 mm a state from z = 1.0525, GoodAttach (z < 0.87) first holds at
+            // 0.8675; backward, the first state whose shapes are at least 5 cm apart is at
+            // z = 1.0125: the nut's bottom (z − 0.01) 5.25 cm above the peg's top (0.95);
+            // at 1.0075 the gap is at most hypot(4.75, 0.675) cm < 5 cm.
             let p = &a.pre_attach[k];
             assert!(
-                close(&p.position, &[off[0], off[1], 0.9025 - PEG_WORLD[2]], 1e-9),
+                close(&p.position, &[off[0], off[1], 1.0125 - PEG_WORLD[2]], 1e-9),
                 "{k}: {:?}",
                 p.position
             );
@@ -724,7 +759,7 @@ mod tests {
                 || close(&g.quaternion_xyzw, &g_q.map(|x| -x), 1e-9);
             assert!(same, "{:?} vs {g_q:?}", g.quaternion_xyzw);
             assert_eq!(a.demos[k].segment_index, 1);
-            assert_eq!(a.demos[k].step, 100 + 20);
+            assert_eq!(a.demos[k].step, 100 + 8);
             assert_eq!(a.demos[k].bag, bags[k].display().to_string());
         }
         // The JSON has decision 0006's fields.
@@ -741,19 +776,76 @@ mod tests {
         let dir = tmp.path().join("demo");
         write_demo(&dir, &Script::default()).unwrap();
         let near = learn("square", std::slice::from_ref(&dir), 0.02).unwrap();
-        let far = learn("square", std::slice::from_ref(&dir), 0.10).unwrap();
+        let far = learn("square", std::slice::from_ref(&dir), 0.08).unwrap();
         let z = |l: &Learned| l.file.actions[0].pre_attach[0].position[2];
-        // First state backward >= 2 cm away: z = 0.8725 (0.0225 + offset) ; >= 10 cm: 0.9525.
+        // The default script's nut (turned 0.3 rad, off axis) overlaps the peg's top in xy, so
+        // the clearance is the height of its bottom over the peg's top (0.95). First state
+        // backward >= 2 cm clear: z = 0.9825 (2.25 cm); >= 8 cm: z = 1.0425 (8.25 cm).
         assert!(
-            (z(&near) - (0.8725 - PEG_WORLD[2])).abs() < 1e-9,
+            (z(&near) - (0.9825 - PEG_WORLD[2])).abs() < 1e-9,
             "{}",
             z(&near)
         );
         assert!(
-            (z(&far) - (0.9525 - PEG_WORLD[2])).abs() < 1e-9,
+            (z(&far) - (1.0425 - PEG_WORLD[2])).abs() < 1e-9,
             "{}",
             z(&far)
         );
+        // Nothing that far up: a δ the demo never clears skips the segment.
+        let none = learn("square", std::slice::from_ref(&dir), 0.2).unwrap();
+        assert!(none.file.actions.is_empty());
+        assert!(
+            none.skipped[0]
+                .to_string()
+                .contains("at least delta_m clearance"),
+            "{}",
+            none.skipped[0]
+        );
+    }
+
+    /// Issue 6 regression: δ was measured between the objects' origins. The Square peg's
+    /// origin is at its mid-height, 10 cm below its top, so with the default δ (5 cm) the
+    /// learned PreAttach had the nut already around the peg (5.25 cm above the peg's origin),
+    /// and the planner answered NO_PLAN to every request. δ is the clearance between the
+    /// shapes: the nut must be above the peg's top with 5 cm to spare.
+    #[test]
+    fn delta_is_a_clearance_between_shapes_not_between_origins() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("demo");
+        // Centred and square to the peg, as a human inserts it; from 25.25 cm above the peg's
+        // origin down to 0.75 cm above it.
+        let script = Script {
+            offset_xy_m: [0.0, 0.0],
+            yaw_rad: 0.0,
+            start_z_m: 1.1025,
+            ..Script::default()
+        };
+        write_demo(&dir, &script).unwrap();
+        let learned = learn("square", std::slice::from_ref(&dir), 0.05).unwrap();
+        assert!(learned.skipped.is_empty(), "{:?}", learned.skipped);
+        let p = &learned.file.actions[0].pre_attach[0].position;
+        let task = hitl_core::task::builtin("square").unwrap().unwrap();
+        let peg_top = task
+            .object("square_peg")
+            .unwrap()
+            .shapes()
+            .iter()
+            .map(|(pose, s)| s.max_along(pose, &nalgebra::Vector3::z()))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let nut_bottom_below_origin = 0.01;
+        // The old rule's answer: the first state 5 cm from the peg's origin, nut around the peg.
+        assert!(
+            p[2] - nut_bottom_below_origin > peg_top,
+            "PreAttach z {} puts the nut's bottom below the peg's top {peg_top}",
+            p[2]
+        );
+        // Exactly: the nearest points are the peg's top edge and the nut's inner bottom edge,
+        // 6.75 mm apart sideways, so the gap in z must be >= sqrt(0.05² − 0.00675²) = 4.954 cm
+        // (less than clearance::COVER_TOLERANCE_M more may be asked); states come every 5 mm:
+        // at 0.1625 in the peg frame the gap in z is 5.25 cm (clearance 5.29 cm), at 0.1575
+        // only 4.75 cm (clearance 4.80 cm).
+        assert!((p[2] - 0.1625).abs() < 1e-9, "{}", p[2]);
+        assert!(p[0].abs() < 1e-9 && p[1].abs() < 1e-9, "{p:?}");
     }
 
     #[test]

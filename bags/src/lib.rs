@@ -12,6 +12,7 @@
 //! The crate has no ROS or DDS dependency. The `hitl_bags` binary is the CLI over it.
 
 pub mod cdr;
+pub mod clearance;
 pub mod constraints;
 #[cfg(feature = "node")]
 pub mod dds;
