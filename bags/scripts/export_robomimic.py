@@ -18,7 +18,8 @@ Layout (robomimic's):
 A step is one `objects/ground_truth` message inside the segment (the robot's control period),
 with the latest `ee_pose`, `joint_states`, gripper command and images received before it.
 Observations: `robot0_eef_pos` (3, m, base frame), `robot0_eef_quat` (4, x y z w),
-`robot0_gripper_qpos` (2, the finger joints, m), `object` (7 per object of the array: position
+`robot0_gripper_qpos` (2, the finger joints, m), `robot0_joint_pos` (7, panda_joint1..7, rad,
+when `joint_states` names them), `object` (7 per object of the array: position
 then quaternion, in the array's order), and, when the bag has them, `agentview_image`
 (camera/front/image_raw) and `robot0_eye_in_hand_image` (camera/wrist/image_raw) as uint8 HWC.
 Action k (from step k to k+1), robomimic's OSC_POSE convention: end-effector delta position
@@ -43,6 +44,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 ROOT = Path(__file__).resolve().parents[2]
 MAX_DELTA_POS_M = 0.05
 MAX_DELTA_ROT_RAD = 0.5
+ARM_JOINTS = tuple(f'panda_joint{i}' for i in range(1, 8))
 HUMAN = 1
 SEGMENT_END = 1
 
@@ -115,6 +117,9 @@ def read_episode(bag: Path, store) -> Episode:
                 fingers = [pos[names.index(n)] for n in ('panda_finger_joint1', 'panda_finger_joint2') if n in names]
                 if len(fingers) == 2:
                     latest['robot0_gripper_qpos'] = np.array(fingers)
+                arm = [pos[names.index(n)] for n in ARM_JOINTS if n in names]
+                if len(arm) == len(ARM_JOINTS):
+                    latest['robot0_joint_pos'] = np.array(arm)
             elif topic.endswith('/gripper_controller/commands'):
                 if len(msg.data):
                     grip = 1.0 if msg.data[0] > 0 else -1.0
