@@ -335,6 +335,8 @@ struct Sensed {
     ee: Option<Pose>,
     ee_position_m: [f64; 3],
     objects: Vec<msg::ObjectState>,
+    /// Header stamp of the last objects message (s, the simulator's clock).
+    objects_stamp_s: Option<f64>,
     task: Option<msg::TaskState>,
 }
 
@@ -372,6 +374,11 @@ struct Running {
     demos: u32,
     last_phase: Phase,
     last_feedback_s: f64,
+    /// Stamp of the first `task_state` of this episode (s): estimates stamped before it
+    /// describe the previous scene.
+    first_state_stamp_s: Option<f64>,
+    /// A plan request held until an estimate of this episode's scene arrives (request id, task).
+    deferred_plan: Option<(u64, String)>,
 }
 
 struct GoalRecord {
@@ -398,6 +405,10 @@ struct Gate {
     plan_time_budget_s: f64,
     observable: Vec<String>,
     robot_lost_timeout_s: f64,
+    /// `observation_source` is `estimated`: the first plan waits for an estimate from a cloud
+    /// taken after the reset (perception publishes at the camera's rate, so the last estimate
+    /// at the reset shows the previous episode's scene).
+    estimated: bool,
     reset_timeout_s: f64,
     bag_root: String,
     base_frame: String,
@@ -413,6 +424,11 @@ struct Gate {
     demos_completed: u32,
     next_tick_s: f64,
     next_heartbeat_s: f64,
+}
+
+/// A header stamp in seconds.
+fn stamp_s(h: &std_msgs::Header) -> f64 {
+    f64::from(h.stamp.sec) + f64::from(h.stamp.nanosec) * 1e-9
 }
 
 fn stamp_of(node: &RosNode) -> Time {
@@ -695,6 +711,8 @@ impl Gate {
                 human_steps: 0,
                 demos: 0,
                 last_feedback_s: f64::NEG_INFINITY,
+                first_state_stamp_s: None,
+                deferred_plan: None,
             });
         }
         loop {
@@ -784,11 +802,16 @@ impl Gate {
         }
         while let Ok(Some((m, _))) = self.io.objects.take() {
             self.sensed.objects = m.objects;
+            self.sensed.objects_stamp_s = Some(stamp_s(&m.header));
         }
         while let Ok(Some((m, _))) = self.io.task_state.take() {
             if let Some(run) = &mut self.run {
                 if let Stage::Active { observed, .. } = &mut run.stage {
-                    *observed |= m.task == run.goal.task && m.seed == run.goal.seed;
+                    let this_episode = m.task == run.goal.task && m.seed == run.goal.seed;
+                    if this_episode && !*observed {
+                        run.first_state_stamp_s = Some(stamp_s(&m.header));
+                    }
+                    *observed |= this_episode;
                 }
             }
             self.sensed.task = Some(m);
@@ -1232,7 +1255,35 @@ impl Gate {
         }
     }
 
+    /// Whether the objects observed are of this episode's scene (always, for ground truth).
+    fn objects_current(&self) -> bool {
+        let Some(run) = &self.run else { return false };
+        !self.estimated
+            || run
+                .first_state_stamp_s
+                .zip(self.sensed.objects_stamp_s)
+                .is_some_and(|(first, objects)| objects >= first)
+    }
+
+    /// Sends a deferred plan request once an estimate of this episode's scene is in.
+    fn send_deferred_plan(&mut self) {
+        if !self.objects_current() {
+            return;
+        }
+        if let Some((request_id, task)) = self.run.as_mut().and_then(|r| r.deferred_plan.take()) {
+            self.request_plan(request_id, task);
+        }
+    }
+
     fn request_plan(&mut self, request_id: u64, task: String) {
+        if !self.objects_current() {
+            // The library's plan_timeout_s bounds the wait (no estimate: TAMP_FAILURE).
+            log::info!("plan {request_id}: waiting for objects/estimated of this episode's scene");
+            if let Some(run) = &mut self.run {
+                run.deferred_plan = Some((request_id, task));
+            }
+            return;
+        }
         let Some(run) = &mut self.run else { return };
         let (held_object, grasp) = run.held.to_request();
         let attached = self
@@ -1451,6 +1502,7 @@ impl Gate {
         self.poll_action();
         self.poll_services(now);
         self.poll_sensors(now);
+        self.send_deferred_plan();
         self.poll_commands(now);
         self.poll_fleet(now);
         self.on_timers(now);
@@ -1504,6 +1556,7 @@ fn run() -> Result<ExitCode> {
         plan_time_budget_s: p.f64("plan_time_budget_s")?,
         observable: p.str_array("observable_predicates")?.to_vec(),
         robot_lost_timeout_s: p.f64("robot_lost_timeout_s")?,
+        estimated: observation_source == "estimated",
         reset_timeout_s: p.f64("reset_timeout_s")?,
         bag_root: p.str("bag_root")?.to_string(),
         base_frame: p.str("base_frame_id")?.to_string(),

@@ -71,6 +71,7 @@ fn package_of(role: &str) -> (&'static str, &'static str) {
         "tamp_planner" => ("tamp_planner", "tamp_planner"),
         "fleet_queue" => ("fleet_queue", "fleet_queue"),
         "sim_robot" => ("sim_robot", "sim_robot"),
+        "perception" => ("perception", "perception"),
         "teleop_gate" => ("teleop_gate", "teleop_gate"),
         "recorder" => ("bags", "recorder"),
         "scripted_operator" => ("sim_robot", "scripted_operator"),
@@ -179,12 +180,30 @@ fn node_commands(o: &Options, binaries: &Binaries, out: &Path, record: bool) -> 
                 // Decision 0005: with a time scale only one simulator publishes /clock.
                 s("-p"),
                 format!("publish_clock:={}", i == 0),
+                s("-p"),
+                format!("noise_level:={}", o.noise_level),
             ],
+        );
+        // Issue 7: pose estimates from the simulator's front camera (`camera/front/points`);
+        // its default camera position is sim_robot's front camera.
+        add(
+            "perception",
+            Some(i),
+            vec![s("-r"), ns.clone(), s("-p"), format!("task:={}", o.task)],
         );
         add(
             "teleop_gate",
             Some(i),
-            vec![s("-r"), ns.clone(), s("-p"), format!("bag_root:={bags}")],
+            vec![
+                s("-r"),
+                ns.clone(),
+                s("-p"),
+                format!("bag_root:={bags}"),
+                s("-p"),
+                format!("observation_source:={}", o.observation.name()),
+                s("-p"),
+                format!("noise_level:={}", o.noise_level),
+            ],
         );
         if record {
             add(
@@ -212,6 +231,7 @@ struct Probes {
     status: Subscription<msg::FleetStatus>,
     heartbeat: Subscription<msg::RobotStatus>,
     joint_states: Vec<Subscription<JointState>>,
+    estimated: Vec<Subscription<msg::ObjectStateArray>>,
     operator: Subscription<TwistStamped>,
     planner: Client<srv::PlanTampRequest, srv::PlanTampResponse>,
 }
@@ -266,6 +286,16 @@ fn wait_until_up(
                     )
                 })
                 .collect::<Result<_, _>>()?,
+            estimated: (0..o.robots)
+                .filter(|_| o.starts("perception"))
+                .map(|i| {
+                    node.create_subscription(
+                        &format!("/robot_{i}/objects/estimated"),
+                        msg::ObjectStateArray::message_type_name(),
+                        &sensor,
+                    )
+                })
+                .collect::<Result<_, _>>()?,
             operator: node.create_subscription(
                 "/operator/delta_twist_cmds",
                 ty("geometry_msgs", "TwistStamped"),
@@ -294,6 +324,11 @@ fn wait_until_up(
     );
     for i in 0..o.robots {
         want("sim_robot", format!("robot_{i}/sim_robot: joint_states"));
+        // A first estimate: the simulator's clouds reach perception and it sees the table.
+        want(
+            "perception",
+            format!("robot_{i}/perception: objects/estimated"),
+        );
         want(
             "teleop_gate",
             format!("robot_{i}/teleop_gate: /fleet/heartbeat"),
@@ -335,6 +370,11 @@ fn wait_until_up(
         for (i, js) in probes.joint_states.iter().enumerate() {
             if js.take().ok().flatten().is_some() {
                 seen.push(format!("robot_{i}/sim_robot: joint_states"));
+            }
+        }
+        for (i, e) in probes.estimated.iter().enumerate() {
+            if e.take().ok().flatten().is_some() {
+                seen.push(format!("robot_{i}/perception: objects/estimated"));
             }
         }
         if probes.operator.get_publisher_count(n) > 0 {
@@ -648,7 +688,7 @@ fn run() -> Result<ExitCode> {
             print!("{}", options::USAGE);
             return Ok(ExitCode::SUCCESS);
         }
-        Ok(Command::Run(o)) => o,
+        Ok(Command::Run(o)) => *o,
         Err(e) => {
             eprintln!("harness: {e}");
             return Ok(ExitCode::from(EXIT_USAGE));
@@ -905,6 +945,8 @@ fn run() -> Result<ExitCode> {
     full["time_scale"] = o.time_scale.into();
     full["seed"] = o.seed.into();
     full["episodes_per_robot"] = o.episodes.into();
+    full["observation"] = o.observation.name().into();
+    full["noise_level"] = o.noise_level.into();
     if let Some(p) = &prediction {
         full["fleet_rule_exact"] = p.fleet_rule_exact.into();
         full["fleet_rule_robots"] = p.fleet_rule_robots.into();

@@ -26,6 +26,25 @@ impl Mode {
     }
 }
 
+/// Where the gates' planner state comes from (the gate's `observation_source`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Observation {
+    /// `objects/ground_truth` from the simulator (with the reset's pose noise).
+    GroundTruth,
+    /// `objects/estimated` from one `perception` node per robot (the simulator's front camera).
+    Estimated,
+}
+
+impl Observation {
+    /// The name on the command line, in the JSON and as the gate's parameter value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Observation::GroundTruth => "ground_truth",
+            Observation::Estimated => "estimated",
+        }
+    }
+}
+
 /// Where the node executables are.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Binaries {
@@ -72,6 +91,10 @@ pub struct Options {
     pub startup_timeout_s: f64,
     /// Extra `--ros-args` items for one role, `ROLE:ARG` (e.g. `teleop_gate:-p`), in order.
     pub node_args: Vec<(String, String)>,
+    /// The gates' observation source; `Estimated` also starts a `perception` node per robot.
+    pub observation: Observation,
+    /// Reset pose-noise level of `objects/ground_truth` (0 none, 1 L1 5 mm / 5°, 2 L2).
+    pub noise_level: u8,
 }
 
 impl Default for Options {
@@ -94,15 +117,18 @@ impl Default for Options {
             record: false,
             startup_timeout_s: 60.0,
             node_args: Vec::new(),
+            observation: Observation::GroundTruth,
+            noise_level: 0,
         }
     }
 }
 
 /// The roles the harness starts, in start order.
-pub const ROLES: [&str; 6] = [
+pub const ROLES: [&str; 7] = [
     "tamp_planner",
     "fleet_queue",
     "sim_robot",
+    "perception",
     "teleop_gate",
     "recorder",
     "scripted_operator",
@@ -134,8 +160,8 @@ pub enum OptionsError {
 pub enum Command {
     /// Print the usage.
     Help,
-    /// Run.
-    Run(Options),
+    /// Run (boxed: the options are much larger than `Help`).
+    Run(Box<Options>),
 }
 
 /// The usage text.
@@ -156,6 +182,11 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
                        harness_out/<task>-<mode>-<N>r-<unix time>)
   --time-scale X       simulated seconds per wall second, > 0 (default 1)
   --time-limit-s T     time limit of each episode, > 0 (default 600)
+  --observation SRC    ground_truth | estimated: the gates' observation_source; estimated
+                       also starts a perception node per robot on the simulator's front
+                       camera (default ground_truth)
+  --noise-level L      reset pose noise of objects/ground_truth: 0 none, 1 L1 (5 mm / 5 deg),
+                       2 L2 (10 mm / 10 deg); the gates' and simulators' noise_level (default 0)
   --record             gates record and recorders run (needs the bags recorder)
   --respawn            restart a node that exits during the run (as launch's respawn)
   --respawn-delay-s T  wait T s before restarting it (default 0)
@@ -164,7 +195,7 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
                        --node-arg teleop_gate:-p --node-arg teleop_gate:human_timeout_s:=60)
   --up                 start and supervise the nodes until Ctrl-C; send no goals
   --only R1,R2         start only these roles (tamp_planner, fleet_queue, sim_robot,
-                       teleop_gate, recorder, scripted_operator)
+                       perception, teleop_gate, recorder, scripted_operator)
   --bin-dir DIR        the executables' directory (default: the harness's own, i.e.
                        ${CARGO_TARGET_DIR:-target}/<profile>)
   --install PREFIX     take the executables from a colcon install prefix instead
@@ -295,6 +326,21 @@ where
                     return Err(bad(&name, &v, "must be in [0, 3600]"));
                 }
             }
+            "--observation" => {
+                let v = value(&name)?;
+                o.observation = match v.as_str() {
+                    "ground_truth" => Observation::GroundTruth,
+                    "estimated" => Observation::Estimated,
+                    _ => return Err(bad(&name, &v, "one of ground_truth, estimated")),
+                };
+            }
+            "--noise-level" => {
+                let v = value(&name)?;
+                o.noise_level = parse_num(&name, &v)?;
+                if o.noise_level > 2 {
+                    return Err(bad(&name, &v, "must be 0, 1 or 2"));
+                }
+            }
             "--record" => o.record = true,
             "--respawn" => o.respawn = true,
             "--up" => o.up = true,
@@ -332,12 +378,15 @@ where
             _ => return Err(OptionsError::Unknown(arg)),
         }
     }
-    Ok(Command::Run(o))
+    Ok(Command::Run(Box::new(o)))
 }
 
 impl Options {
-    /// Whether the harness starts `role`.
+    /// Whether the harness starts `role` (`perception` only with `--observation estimated`).
     pub fn starts(&self, role: &str) -> bool {
+        if role == "perception" && self.observation != Observation::Estimated {
+            return false;
+        }
         self.only.is_empty() || self.only.iter().any(|r| r == role)
     }
 
@@ -357,7 +406,7 @@ mod tests {
 
     fn run(args: &[&str]) -> Options {
         match parse(args.iter().copied()).unwrap() {
-            Command::Run(o) => o,
+            Command::Run(o) => *o,
             Command::Help => panic!("not help"),
         }
     }
@@ -395,8 +444,13 @@ mod tests {
             "teleop_gate:human_timeout_s:=60",
             "--install",
             "install",
+            "--observation",
+            "estimated",
+            "--noise-level=1",
             "--release",
         ]);
+        assert_eq!(o.observation, Observation::Estimated);
+        assert_eq!(o.noise_level, 1);
         assert_eq!(o.robots, 6);
         assert_eq!(o.episodes, 3);
         assert_eq!(o.mode, Mode::Conventional);
@@ -433,5 +487,16 @@ mod tests {
         assert!(err(&["--node-arg", "nope"]).contains("ROLE:ARG"));
         assert!(err(&["--seed"]).contains("needs a value"));
         assert!(err(&["--frobnicate"]).contains("unknown option"));
+        assert!(err(&["--observation", "lidar"]).contains("ground_truth, estimated"));
+        assert!(err(&["--noise-level", "3"]).contains("0, 1 or 2"));
+        assert!(err(&["--noise-level", "-1"]).contains("invalid digit"));
+    }
+
+    #[test]
+    fn perception_starts_only_with_estimated_observations() {
+        assert!(!run(&[]).starts("perception"));
+        assert!(run(&["--observation", "estimated"]).starts("perception"));
+        assert!(!run(&["--observation", "estimated", "--only", "sim_robot"]).starts("perception"));
+        assert!(!run(&["--only", "perception"]).starts("perception"));
     }
 }

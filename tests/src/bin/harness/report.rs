@@ -313,8 +313,13 @@ pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[Strin
         Mode::Policy => "policy (goal mode POLICY)",
     };
     t.push_str(&format!(
-        "== {} · {mode} · {} robot(s) · {} operator · time scale {} ==\n",
-        o.task, o.robots, o.operator, o.time_scale
+        "== {} · {mode} · {} robot(s) · {} operator · time scale {} · objects/{} · noise level {} ==\n",
+        o.task,
+        o.robots,
+        o.operator,
+        o.time_scale,
+        o.observation.name(),
+        o.noise_level
     ));
     t.push_str(&format!(
         "episodes {}: {} succeeded, {} TAMP failures, {} human/policy failures, {} lost to the system\n",
