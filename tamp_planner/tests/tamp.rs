@@ -86,6 +86,83 @@ fn stack_three_plans_both_attaches_and_defers_after_the_first() {
     assert!(after.deferred && after.trajectory.is_none(), "{after:?}");
 }
 
+/// The pose argument `?p` of the `k`-th attach of `p` (where the hand hands over).
+fn attach_pose(p: &TaskPlan, k: usize) -> Pose {
+    let sol = p.solution.as_ref().unwrap();
+    let a = sol
+        .actions
+        .iter()
+        .filter(|a| a.name == "attach")
+        .nth(k)
+        .unwrap();
+    match &a.args[2] {
+        Arg::Value {
+            value: Value::Pose(v),
+            ..
+        } => v.pose,
+        other => panic!("attach pose {other:?}"),
+    }
+}
+
+#[test]
+fn tool_hang_stands_the_frame_up_and_defers_after_its_insertion() {
+    let p = solved_and_valid("tool_hang", 1);
+    let human: Vec<usize> = (0..p.steps.len())
+        .filter(|&i| p.steps[i].is_human)
+        .collect();
+    assert_eq!(human.len(), 2);
+    assert_eq!(p.steps[human[0]].args.first().unwrap(), "frame");
+    assert_eq!(p.steps[human[0]].args.last().unwrap(), "stand");
+    assert_eq!(p.steps[human[1]].args.first().unwrap(), "tool");
+    // The frame was picked lying flat and is handed over upright (rod down) over the column.
+    let rod = attach_pose(&p, 0).rotation * nalgebra::Vector3::z();
+    assert!(rod.z > 1.0 - 1e-9, "frame axis {rod:?}");
+    // As in the paper's example plan: the move out of the first human outcome is deferred,
+    // the tool's pick and carry are planned.
+    let after = &p.steps[human[0] + 1];
+    assert!(after.deferred && after.trajectory.is_none(), "{after:?}");
+    assert!(p.steps[human[0] + 2..human[1]]
+        .iter()
+        .any(|s| s.name == "move-holding" && s.trajectory.is_some()));
+}
+
+#[test]
+fn tool_hang_replanned_after_the_frame_is_in_hangs_the_tool_on_it() {
+    let planner = TampPlanner::new(None).unwrap();
+    let t = planner.task("tool_hang").unwrap();
+    let mut obs = initial(&planner, "tool_hang", 2);
+    let stand = obs.objects["stand"];
+    let placed = t.attach_placements("frame", "stand").unwrap();
+    obs.objects
+        .insert("frame".into(), stand * placed[1].attached);
+    obs.attached = vec![("frame".into(), "stand".into())];
+    let p = plan(&planner, "tool_hang", &obs, 2);
+    assert_eq!(p.status, PlanStatus::Solved, "{}", p.message);
+    validate_plan(&planner, &t, &obs, &p).unwrap();
+    let human: Vec<_> = p.steps.iter().filter(|s| s.is_human).collect();
+    assert_eq!(human.len(), 1);
+    assert_eq!(human[0].args.first().unwrap(), "tool");
+    // Nothing but the human's own outcome is deferred.
+    assert!(p.steps.iter().all(|s| s.is_human || !s.deferred));
+    // Handed over beyond the observed frame's arm: hole 1 within 10 cm of its end.
+    let hang = obs.objects["frame"] * Translation3::new(0.09125, 0.0, 0.0);
+    let hole = attach_pose(&p, 0) * Translation3::new(0.094, 0.0, 0.0);
+    let d = (hole.translation.vector - hang.translation.vector).norm();
+    assert!(d < 0.1, "{d}");
+}
+
+#[test]
+fn three_piece_assembly_plans_both_insertions() {
+    let p = solved_and_valid("three_piece_assembly", 1);
+    let human: Vec<&str> = p
+        .steps
+        .iter()
+        .filter(|s| s.is_human)
+        .map(|s| s.args[0].as_str())
+        .collect();
+    assert_eq!(human, ["piece_1", "piece_2"]);
+}
+
 #[test]
 fn coffee_and_square_broad_plans_are_valid() {
     solved_and_valid("coffee", 1);

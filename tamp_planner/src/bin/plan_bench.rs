@@ -21,6 +21,7 @@ struct Args {
     budget_s: f64,
     constraints_dir: Option<PathBuf>,
     quiet: bool,
+    failures: bool,
 }
 
 fn parse_args() -> Result<Args> {
@@ -31,6 +32,7 @@ fn parse_args() -> Result<Args> {
         budget_s: 2.0,
         constraints_dir: None,
         quiet: false,
+        failures: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -42,10 +44,13 @@ fn parse_args() -> Result<Args> {
             "--budget-s" => a.budget_s = val()?.parse().context("--budget-s")?,
             "--constraints-dir" => a.constraints_dir = Some(val()?.into()),
             "--quiet" => a.quiet = true,
+            "--failures" => a.failures = true,
             "-h" | "--help" => {
                 println!(
                     "plan_bench --task <task> --trials <n> --seed <s> [--budget-s 2] \
-                     [--constraints-dir DIR] [--quiet]"
+                     [--constraints-dir DIR] [--quiet] [--failures]\n\
+                     --quiet: only the summary; --failures: also the line of every trial that \
+                     is not a valid solved plan (with --quiet)"
                 );
                 std::process::exit(0);
             }
@@ -95,7 +100,7 @@ fn main() -> Result<()> {
                 invalid += 1;
             }
         }
-        if !args.quiet {
+        if !args.quiet || (args.failures && verdict.is_err()) {
             let names: Vec<String> = plan
                 .steps
                 .iter()

@@ -330,9 +330,14 @@ fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
 /// - `pre_attach`: the object upright (its initial region's `base_rpy`), its origin above the
 ///   target's origin (for Coffee: above the holder axis, `coffee_machine.holder_axis`), its
 ///   lowest point [`DEFAULT_DELTA_M`] above the target's highest point, turned by each
-///   quarter turn about z relative to the target (4 poses);
-/// - `attach_grasp`: every top-down grasp candidate of the object's shape
-///   ([`grasp_candidates`]) in that upright orientation (Square: only those on the handle at
+///   quarter turn about z relative to the target (4 poses); where the goal gives a
+///   `placement` (`hitl_core`: Three Piece Assembly, Tool Hang), its pre-attach placements
+///   instead (the Tool Hang frame stood up over the column, the tool across the frame's arm
+///   beyond its end);
+/// - `attach_grasp`: every untilted top-down grasp candidate of the object's shape
+///   ([`grasp_candidates`]) in its resting orientation (the region's `base_rpy`: how it is
+///   picked from the table; the same grasp then holds it at the pre-attach pose, turned with
+///   the hand) (Square: only those on the handle at
 ///   least [`SQUARE_MIN_HANDLE_REACH_M`] from the nut's centre);
 /// - entries: every (pre_attach, attach_grasp) pair, so a uniform draw of an entry is a
 ///   uniform draw of both.
@@ -369,15 +374,20 @@ pub fn default_constraints(task: &TaskDef) -> Constraints {
             None => (0.0, Vector3::zeros()),
         };
         let z = target_top - obj_low + DEFAULT_DELTA_M;
-        let pres: Vec<Pose> = (0..4)
-            .map(|k| {
-                let yaw = UnitQuaternion::from_axis_angle(
-                    &Vector3::z_axis(),
-                    f64::from(k) * std::f64::consts::FRAC_PI_2,
-                );
-                Pose::from_parts(Translation3::new(xy.x, xy.y, z), yaw * upright)
-            })
-            .collect();
+        // The task's own hand-off placements where it gives them (the object turned as it
+        // is attached: the Tool Hang frame stood up, the tool across the frame's arm).
+        let pres: Vec<Pose> = match task.attach_placements(&object, &target) {
+            Some(list) => list.iter().map(|p| p.pre_attach).collect(),
+            None => (0..4)
+                .map(|k| {
+                    let yaw = UnitQuaternion::from_axis_angle(
+                        &Vector3::z_axis(),
+                        f64::from(k) * std::f64::consts::FRAC_PI_2,
+                    );
+                    Pose::from_parts(Translation3::new(xy.x, xy.y, z), yaw * upright)
+                })
+                .collect(),
+        };
         let grasps: Vec<GraspCandidate> = grasp_candidates(obj)
             .into_iter()
             .filter(|g| {

@@ -6,7 +6,8 @@
 //! with its y axis along the closing axis (both signs), at five points along the remaining
 //! axis; the TCP sits so that the finger pads (21 mm tall, the TCP 9 mm above their tips)
 //! overlap the part without the fingertips passing its far face. Cylinders (and capsules) thin
-//! enough are grasped across their diameter from along their axis, at 8 hand yaws. Which
+//! enough are grasped across their diameter from along their axis, at 8 hand yaws, and from
+//! the side (8 directions square to the axis, 5 points along it). Which
 //! candidates point down at the object's current pose is decided by the samplers.
 
 use hitl_core::geometry::Shape;
@@ -61,6 +62,60 @@ fn frame(approach: Vector3<f64>, closing: Vector3<f64>, origin: Vector3<f64>) ->
         Translation3::from(origin),
         UnitQuaternion::from_rotation_matrix(&r),
     )
+}
+
+/// The hand's and the open fingers' collision spheres in the `panda_hand_tcp` frame (these
+/// links are rigid relative to the TCP).
+pub fn open_hand_spheres_in_tcp(
+    panda: &hitl_core::panda::Panda,
+    robot: &hitl_core::collision::RobotCollisionModel,
+) -> Vec<hitl_core::geometry::Sphere> {
+    let model = robot.model();
+    let Ok(q) = panda.configuration(&hitl_core::panda::READY, OPEN_FINGER_M) else {
+        return Vec::new();
+    };
+    let mut poses = vec![Pose::identity(); model.links().len()];
+    if model.link_poses_into(&q, &mut poses).is_err() {
+        return Vec::new();
+    }
+    let Some(tcp) = model.link_id(hitl_core::panda::TCP_LINK) else {
+        return Vec::new();
+    };
+    let tcp_inv = poses[tcp].inverse();
+    let mut out = Vec::new();
+    for name in [
+        hitl_core::panda::HAND_LINK,
+        hitl_core::panda::FINGER_LINKS[0],
+        hitl_core::panda::FINGER_LINKS[1],
+    ] {
+        let Some(l) = model.link_id(name) else {
+            continue;
+        };
+        let rel = tcp_inv * poses[l];
+        for sp in robot.link_spheres(l) {
+            out.push(hitl_core::geometry::Sphere {
+                center: rel * sp.center,
+                radius_m: sp.radius_m,
+            });
+        }
+    }
+    out
+}
+
+/// Whether the open hand at grasp `tcp_t_obj` stays clear of the object's own shapes (the
+/// part it closes on is between the fingers; a wall under a full layer, say, is not).
+pub fn clear_of_object(
+    shapes: &[(Pose, Shape)],
+    hand_in_tcp: &[hitl_core::geometry::Sphere],
+    tcp_t_obj: &Pose,
+) -> bool {
+    let obj_t_tcp = tcp_t_obj.inverse();
+    hand_in_tcp.iter().all(|sp| {
+        let c = obj_t_tcp * sp.center;
+        shapes
+            .iter()
+            .all(|(pp, sh)| sh.signed_distance(&(pp.inverse() * c)) > sp.radius_m)
+    })
 }
 
 /// Every grasp candidate of `object` (root link parts and tube/grid boxes), in a fixed order.
@@ -144,6 +199,32 @@ pub fn grasp_candidates(object: &ObjectDef) -> Vec<GraspCandidate> {
                         });
                     }
                 }
+                // Side grasps: across the diameter from any of 8 directions square to the
+                // axis, at 5 points along it (a handle lying on the table, the Tool Hang
+                // frame's grip).
+                let depth = (radius_m - TCP_TO_TIP_M - TIP_CLEARANCE_M)
+                    .min(-radius_m + MAX_DEPTH_M)
+                    .min(0.0);
+                let span = (ha - PAD_HALF_WIDTH_M).max(0.0);
+                for k in 0..8 {
+                    let angle = f64::from(k) * std::f64::consts::FRAC_PI_4;
+                    let approach = Vector3::new(angle.cos(), angle.sin(), 0.0);
+                    let across = Vector3::z().cross(&approach);
+                    for along in [-1.0, -0.5, 0.0, 0.5, 1.0] {
+                        if span == 0.0 && along != 0.0 {
+                            continue;
+                        }
+                        let origin = approach * depth + Vector3::z() * (along * span);
+                        for cs in [1.0, -1.0] {
+                            let local = frame(approach, across * cs, origin);
+                            out.push(GraspCandidate {
+                                tcp_t_obj: (part_pose * local).inverse(),
+                                finger_m: radius_m,
+                                tilt_rad: 0.0,
+                            });
+                        }
+                    }
+                }
             }
             Shape::Sphere { .. } => {}
         }
@@ -154,6 +235,40 @@ pub fn grasp_candidates(object: &ObjectDef) -> Vec<GraspCandidate> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn piece_2_is_grasped_only_by_its_knob_and_the_frame_by_its_grip_from_the_side() {
+        let panda = hitl_core::panda::Panda::load().unwrap();
+        let hand = open_hand_spheres_in_tcp(&panda, &panda.collision);
+        assert!(hand.len() >= 4);
+        let t = hitl_core::task::builtin("three_piece_assembly")
+            .unwrap()
+            .unwrap();
+        let piece = t.object("piece_2").unwrap();
+        let shapes = piece.shapes();
+        let down: Vec<_> = grasp_candidates(piece)
+            .into_iter()
+            .filter(|g| g.approach_in_object().z < -0.99)
+            .collect();
+        let clear: Vec<_> = down
+            .iter()
+            .filter(|g| clear_of_object(&shapes, &hand, &g.tcp_t_obj))
+            .collect();
+        assert!(clear.len() < down.len() && !clear.is_empty());
+        for g in clear {
+            // On the knob (above the 0.04 top face), closing on its 0.034 width.
+            assert!(g.tcp_t_obj.inverse().translation.z > 0.04, "{g:?}");
+            assert!((g.finger_m - 0.017).abs() < 1e-9);
+        }
+        // The Tool Hang frame's grip (a cylinder round the arm, along the frame's x) has side
+        // grasps: approach square to the arm, closing across the 0.0254 diameter.
+        let t = hitl_core::task::builtin("tool_hang").unwrap().unwrap();
+        let frame = t.object("frame").unwrap();
+        let side = grasp_candidates(frame).into_iter().filter(|g| {
+            (g.finger_m - 0.0127).abs() < 1e-9 && g.approach_in_object().x.abs() < 1e-9
+        });
+        assert_eq!(side.count(), 8 * 5 * 2);
+    }
 
     #[test]
     fn square_nut_handle_grasps_are_top_down_across_the_handle() {

@@ -662,7 +662,20 @@ impl TampPlanner {
         })?;
         let task = self.task(task_name)?;
         let scene = self.scene(&task, obs)?;
-        let constraints = load_constraints(self.constraints_dir.as_deref(), &task)?;
+        let mut constraints = load_constraints(self.constraints_dir.as_deref(), &task)?;
+        if constraints.is_default() {
+            // Default attach grasps whose open hand would meet the object itself (a grid's
+            // inner wall, the nut's far wall) are dropped; learned ones were demonstrated.
+            let hand = grasps::open_hand_spheres_in_tcp(&self.motion.panda, &self.motion.robot);
+            for ac in &mut constraints.actions {
+                if let Some(o) = task.object(&ac.object) {
+                    let shapes = o.shapes_at(&scene.joints);
+                    ac.entries
+                        .retain(|e| grasps::clear_of_object(&shapes, &hand, &e.attach_grasp));
+                }
+            }
+            constraints.actions.retain(|ac| !ac.entries.is_empty());
+        }
         let held_attach_grasp = obs.held.as_ref().is_some_and(|h| {
             constraints.for_object(&h.object).is_some_and(|ac| {
                 ac.entries.iter().any(|e| {
@@ -686,6 +699,19 @@ impl TampPlanner {
             opts.seed,
             deadline,
         );
+        // Targets that a human action of this plan attaches first (the Tool Hang frame, piece
+        // 1): later pre-attach poses relative to them use their nominal attached poses.
+        for (o, t) in task.attachments() {
+            if obs.attached.iter().any(|(a, b)| *a == o && *b == t)
+                || !task.attachments().iter().any(|(_, tt)| *tt == o)
+            {
+                continue;
+            }
+            if let (Some(list), Some(tp)) = (task.attach_placements(&o, &t), scene.poses.get(&t)) {
+                ev.nominal
+                    .insert(o.clone(), list.iter().map(|p| tp * p.attached).collect());
+            }
+        }
         ev.named.insert(
             problem::Q0.into(),
             Value::Conf(std::sync::Arc::new(ConfValue {

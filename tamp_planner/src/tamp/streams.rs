@@ -173,6 +173,11 @@ pub(crate) struct Streams<'a> {
     pub counts: std::collections::BTreeMap<String, (u32, u32)>,
     /// Placements sampled so far (an object may be put there by the plan).
     placements: Vec<(String, Pose)>,
+    /// Nominal attached poses (base frame) of objects that are attach targets and are
+    /// themselves attached by an earlier human action of the plan.
+    pub nominal: HashMap<String, Vec<Pose>>,
+    /// The open hand's spheres in the TCP frame ([`super::grasps::open_hand_spheres_in_tcp`]).
+    pub hand_in_tcp: Vec<hitl_core::geometry::Sphere>,
 }
 
 impl<'a> Streams<'a> {
@@ -203,6 +208,8 @@ impl<'a> Streams<'a> {
             open_config,
             counts: std::collections::BTreeMap::new(),
             placements: Vec::new(),
+            nominal: HashMap::new(),
+            hand_in_tcp: super::grasps::open_hand_spheres_in_tcp(&motion.panda, &motion.robot),
         }
     }
 
@@ -357,9 +364,12 @@ impl<'a> Streams<'a> {
                     let mut perm = self.permutation(object, c.len());
                     // Untilted grasps first (stable: the seeded order within each group).
                     perm.sort_by_key(|&i| c[i].tilt_rad != 0.0);
+                    let shapes = o.shapes_at(&self.scene.joints);
+                    let hand = &self.hand_in_tcp;
                     perm.into_iter()
                         .map(|i| &c[i])
                         .filter(|g| (pose.rotation * g.approach_in_object()).z < TOP_DOWN_COS)
+                        .filter(|g| super::grasps::clear_of_object(&shapes, hand, &g.tcp_t_obj))
                         .map(|g| (g.tcp_t_obj, g.finger_m))
                         .collect()
                 }
@@ -392,9 +402,12 @@ impl<'a> Streams<'a> {
         let mut order = self.permutation(&format!("entries/{object}"), n);
         if self.constraints.is_default() {
             if let Some(ac) = self.constraints.for_object(object) {
-                if let Some(target) = self.scene.poses.get(&ac.target) {
+                if self.scene.poses.contains_key(&ac.target) {
                     let key = |i: usize| {
                         let e = &ac.entries[i];
+                        let target = self
+                            .target_pose(&ac.target, &e.pre_attach, &e.attach_grasp, 0)
+                            .unwrap_or_else(Pose::identity);
                         let tcp = target * e.pre_attach * e.attach_grasp.inverse();
                         (tcp.translation.vector.xy().norm() * 1e3).round() as i64
                     };
@@ -403,6 +416,29 @@ impl<'a> Streams<'a> {
             }
         }
         order.get(call_index as usize).copied()
+    }
+
+    /// The pose of an attach target that pre-attach poses are relative to: where it is
+    /// now, or, for a target that a human action of the plan attaches first (the Tool Hang
+    /// frame, piece 1), its `k`-th nominal attached pose ([`Streams::nominal`]) in the order
+    /// of how directly the hand-off TCP (`pre` held with `grasp`) points away from the robot
+    /// base. Provisional either way: the gate replans after that attach, from the pose the human
+    /// left it at.
+    fn target_pose(&self, target: &str, pre: &Pose, grasp: &Pose, k: usize) -> Option<Pose> {
+        match self.nominal.get(target) {
+            Some(list) if !list.is_empty() => {
+                let mut order: Vec<&Pose> = list.iter().collect();
+                // The hand pointing away from the robot base is the easiest reach.
+                order.sort_by_key(|p| {
+                    let tcp = **p * pre * grasp.inverse();
+                    let radial = tcp.translation.vector.xy();
+                    let approach = (tcp.rotation * Vector3::z()).xy();
+                    -(approach.dot(&radial) / radial.norm().max(1e-9) * 1e6).round() as i64
+                });
+                Some(*order[k % order.len()])
+            }
+            _ => self.scene.poses.get(target).copied(),
+        }
     }
 
     fn sample_attach_grasp(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
@@ -425,11 +461,15 @@ impl<'a> Streams<'a> {
         let o = Self::body(&call.inputs[0])?;
         let t = Self::body(&call.inputs[1])?;
         let ac = self.constraints.for_pair(o, t)?;
-        let e = self.entry_index(o, ac.entries.len(), call.call_index)?;
-        let target = *self.scene.poses.get(t)?;
+        // Against a nominal target, calls go through its nominal poses for each entry.
+        let turns = self.nominal.get(t).map_or(1, |l| l.len().max(1)) as u32;
+        let e = self.entry_index(o, ac.entries.len(), call.call_index / turns)?;
+        let pre = ac.entries[e].pre_attach;
+        let k = (call.call_index % turns) as usize;
+        let target = self.target_pose(t, &pre, &ac.entries[e].attach_grasp, k)?;
         Some(vec![Value::Pose(Arc::new(PoseValue {
             object: o.to_string(),
-            pose: target * ac.entries[e].pre_attach,
+            pose: target * pre,
             entry: Some(e),
             observed: false,
         }))])
