@@ -4,13 +4,14 @@
 //! the human segment lengths (to compare with TASKS.md's 19.8 steps for Square).
 //!
 //! `cargo bench -p sim_robot --no-default-features --bench operator_bench -- [--trials N]
-//! [--seed S] [--noise 0|1|2] [--task NAME]...` — the last line printed is one JSON object.
-//! With `--noise`, the human sees the object poses with the sim's pose errors, as the node
-//! does on `objects/ground_truth`.
+//! [--seed S] [--noise 0|1|2] [--human-view operator|ground_truth] [--task NAME]...` — the
+//! last line printed is one JSON object. `--noise` sets the sim's pose-noise level; the human
+//! sees the true poses (`objects/operator_view`, decision 0007) unless `--human-view
+//! ground_truth` gives it the noisy `objects/ground_truth` instead.
 
 use std::time::Instant;
 
-use sim_robot::operator::trial::{pre_contact, run_trial, TrialResult};
+use sim_robot::operator::trial::{pre_contact, run_trial_viewing, ObjectView, TrialResult};
 use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator, SUPPORTED_TASKS};
 use sim_robot::sim::load_task;
 use sim_robot::{NoiseLevel, SimConfig, Simulator};
@@ -98,6 +99,7 @@ fn main() {
     let mut seed0 = 0u64;
     let mut tasks: Vec<String> = Vec::new();
     let mut noise = NoiseLevel::None;
+    let mut view = ObjectView::Operator;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -111,6 +113,11 @@ fn main() {
                     .and_then(NoiseLevel::from_msg)
                     .unwrap_or(noise)
             }
+            "--human-view" => match args.next().as_deref() {
+                Some("operator") => view = ObjectView::Operator,
+                Some("ground_truth") => view = ObjectView::GroundTruth,
+                other => panic!("--human-view operator|ground_truth, not {other:?}"),
+            },
             // cargo bench passes --bench.
             _ => {}
         }
@@ -129,7 +136,7 @@ fn main() {
     let model = HumanModel::default();
     println!("scripted operator, default human model: {model:?}");
     println!("supported tasks: {}", SUPPORTED_TASKS.join(", "));
-    println!("pose noise of what the human sees: {noise:?}");
+    println!("sim pose noise (objects/ground_truth): {noise:?}; the human sees: {view:?}");
     let started = Instant::now();
     let mut json_tasks = Vec::new();
     for task in &tasks {
@@ -155,12 +162,13 @@ fn main() {
             let mut sim = Simulator::new(SimConfig::default(), def.clone(), seed, noise)
                 .expect("the task loads");
             let mut human = new_human(seed).expect("supported");
-            match run_trial(
+            match run_trial_viewing(
                 &mut sim,
                 &mut human,
                 NeededAction::FullTeleop,
                 None,
                 FULL_TELEOP_MAX_STEPS,
+                view,
             ) {
                 Ok(r) => {
                     if !r.success {
@@ -204,12 +212,13 @@ fn main() {
                     continue;
                 }
                 let mut human = new_human(seed).expect("supported");
-                match run_trial(
+                match run_trial_viewing(
                     &mut sim,
                     &mut human,
                     NeededAction::Attach,
                     Some((&o, &t)),
                     ATTACH_MAX_STEPS,
+                    view,
                 ) {
                     Ok(r) => {
                         if !r.success {
@@ -245,7 +254,7 @@ fn main() {
     }
     println!("wall time {:.1} s", started.elapsed().as_secs_f64());
     println!(
-        "{{\"bench\": \"operator_bench\", \"trials_per_task\": {trials}, \"seed\": {seed0}, \"noise_level\": {}, \"control_rate_hz\": 20, \"tasks\": {{{}}}}}",
+        "{{\"bench\": \"operator_bench\", \"trials_per_task\": {trials}, \"seed\": {seed0}, \"noise_level\": {}, \"human_view\": \"{view:?}\", \"control_rate_hz\": 20, \"tasks\": {{{}}}}}",
         noise.to_msg(),
         json_tasks.join(", ")
     );

@@ -93,6 +93,43 @@ where
     last.unwrap_or_else(|| wait_for(sub, what, |_| true))
 }
 
+/// A `objects/ground_truth` and an `objects/operator_view` message of the same control step
+/// (the same stamp), waiting up to `STEP`.
+fn same_step_views(
+    ground_truth: &Subscription<msg::ObjectStateArray>,
+    operator_view: &Subscription<msg::ObjectStateArray>,
+) -> (msg::ObjectStateArray, msg::ObjectStateArray) {
+    let key = |m: &msg::ObjectStateArray| (m.header.stamp.sec, m.header.stamp.nanosec);
+    let mut seen = std::collections::BTreeMap::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < STEP {
+        while let Ok(Some((m, _))) = ground_truth.take() {
+            seen.insert(key(&m), m);
+        }
+        while let Ok(Some((m, _))) = operator_view.take() {
+            if let Some(gt) = seen.remove(&key(&m)) {
+                return (gt, m);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("no ground_truth and operator_view of the same step within {STEP:?}");
+}
+
+/// Largest position difference between the same objects of two messages, m.
+fn max_offset_m(a: &msg::ObjectStateArray, b: &msg::ObjectStateArray) -> f64 {
+    assert_eq!(a.objects.len(), b.objects.len());
+    a.objects
+        .iter()
+        .zip(&b.objects)
+        .map(|(x, y)| {
+            assert_eq!(x.name, y.name);
+            let (p, q) = (&x.pose.position, &y.pose.position);
+            ((p.x - q.x).powi(2) + (p.y - q.y).powi(2) + (p.z - q.z).powi(2)).sqrt()
+        })
+        .fold(0.0, f64::max)
+}
+
 fn ty(package: &str, name: &str) -> MessageTypeName {
     MessageTypeName::new(package, name)
 }
@@ -131,6 +168,20 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
             &qos::latched(),
         )
         .unwrap();
+    let ground_truth: Subscription<msg::ObjectStateArray> = node
+        .create_subscription(
+            "objects/ground_truth",
+            msg::ObjectStateArray::message_type_name(),
+            &sensor,
+        )
+        .unwrap();
+    let operator_view: Subscription<msg::ObjectStateArray> = node
+        .create_subscription(
+            "objects/operator_view",
+            msg::ObjectStateArray::message_type_name(),
+            &sensor,
+        )
+        .unwrap();
     let joint_cmd = node
         .create_publisher::<std_msgs::Float64MultiArray>(
             "joint_position_controller/commands",
@@ -166,6 +217,10 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
     assert_eq!(first.name[0], "panda_joint1");
     let state = wait_for(&task, "task_state", |_| true);
     assert_eq!(state.task, "stack_three");
+    // Without pose noise the operator's view is the ground truth, to the bit.
+    let (gt, view) = same_step_views(&ground_truth, &operator_view);
+    assert_eq!(gt.objects.len(), 3);
+    assert_eq!(max_offset_m(&gt, &view), 0.0);
 
     // A joint position command moves the arm; joint_states report it.
     let mut target = first.position[..7].to_vec();
@@ -248,6 +303,19 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
         s.task == "square"
     });
     assert_eq!(state.seed, 7);
+    // With L1 noise, objects/ground_truth carries the pose errors (at most 5 mm) and
+    // objects/operator_view does not (decision 0007): the two differ, by no more than that.
+    let (gt, view) = loop {
+        let (gt, view) = same_step_views(&ground_truth, &operator_view);
+        if gt.objects.iter().any(|o| o.name == "square_nut") {
+            break (gt, view);
+        }
+    };
+    let offset = max_offset_m(&gt, &view);
+    assert!(
+        offset > 1e-4 && offset <= 0.005 + 1e-9,
+        "views {offset} m apart"
+    );
     let bad = call(
         &node,
         &reset,

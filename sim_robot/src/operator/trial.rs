@@ -53,9 +53,26 @@ pub enum TrialError {
     },
 }
 
-/// What the human sees of `sim` now, in the base frame: the object poses as the node publishes
-/// them on `objects/ground_truth` (with the episode's pose errors, if its noise level has any).
+/// Which object poses the human sees (decision 0007).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ObjectView {
+    /// The true poses, as the node publishes them on `objects/operator_view`: what a person
+    /// looking at the scene sees.
+    #[default]
+    Operator,
+    /// The poses of `objects/ground_truth`, with the episode's pose errors if its noise level
+    /// has any (what perception-free TAMP sees).
+    GroundTruth,
+}
+
+/// What the human sees of `sim` now, in the base frame, with the true object poses
+/// ([`ObjectView::Operator`], the node's `objects/operator_view`).
 pub fn observe(sim: &Simulator) -> Result<Observation, SimError> {
+    observe_view(sim, ObjectView::Operator)
+}
+
+/// What the human sees of `sim` now, in the base frame, with the object poses of `view`.
+pub fn observe_view(sim: &Simulator, view: ObjectView) -> Result<Observation, SimError> {
     let status = sim.task_status()?;
     let js = sim.joint_state();
     Ok(Observation {
@@ -63,7 +80,7 @@ pub fn observe(sim: &Simulator) -> Result<Observation, SimError> {
         ee_pose: sim.ee_pose_in_base(),
         gripper_opening_m: js.position[7] + js.position[8],
         objects: sim
-            .objects(true)
+            .objects(view == ObjectView::GroundTruth)
             .into_iter()
             .map(|o| (o.name, o.pose_in_base))
             .collect(),
@@ -102,13 +119,26 @@ pub fn use_osc(sim: &mut Simulator) -> Result<(), TrialError> {
 /// Runs one human segment of `action` on `sim` for at most `max_steps` control steps. For
 /// `attach`, the aim is `Attached(goal.0, goal.1)`; for `full_teleop`, the task's success.
 /// The trial runs on until the human says done (or the limit), as a gate waiting for the
-/// effect would stop it at `effect_steps`.
+/// effect would stop it at `effect_steps`. The human sees the true object poses
+/// ([`ObjectView::Operator`]).
 pub fn run_trial(
     sim: &mut Simulator,
     human: &mut ScriptedOperator,
     action: NeededAction,
     goal: Option<(&str, &str)>,
     max_steps: u64,
+) -> Result<TrialResult, TrialError> {
+    run_trial_viewing(sim, human, action, goal, max_steps, ObjectView::Operator)
+}
+
+/// [`run_trial`] with the human seeing the object poses of `view`.
+pub fn run_trial_viewing(
+    sim: &mut Simulator,
+    human: &mut ScriptedOperator,
+    action: NeededAction,
+    goal: Option<(&str, &str)>,
+    max_steps: u64,
+    view: ObjectView,
 ) -> Result<TrialResult, TrialError> {
     use_osc(sim)?;
     let start = sim.step_count();
@@ -117,7 +147,7 @@ pub fn run_trial(
     let mut effect_steps = None;
     let mut done_steps = None;
     while sim.step_count() - start < max_steps {
-        let obs = observe(sim)?;
+        let obs = observe_view(sim, view)?;
         let aim_holds = match &want {
             Some(l) => obs.holding.iter().any(|h| h == l),
             None => obs.success,
@@ -140,7 +170,7 @@ pub fn run_trial(
             .map_err(|e| TrialError::Switch(e.to_string()))?;
         sim.step();
     }
-    let end = observe(sim)?;
+    let end = observe_view(sim, view)?;
     let holds_now = match &want {
         Some(l) => end.holding.iter().any(|h| h == l),
         None => end.success,

@@ -3,7 +3,8 @@
 //!
 //! It watches `/fleet/status` (the grant: `active_robot`, and that robot's `needed_action`,
 //! `attach` or `full_teleop`). For every robot the status lists it subscribes to
-//! `/<robot>/ee_pose`, `/<robot>/joint_states`, `/<robot>/objects/ground_truth` and
+//! `/<robot>/ee_pose`, `/<robot>/joint_states`, `/<robot>/objects/operator_view` (the true
+//! poses, what a person sees; decision 0007; parameter `objects_topic`) and
 //! `/<robot>/task_state`; robots that vanish from the status (or turn `LOST`) are forgotten.
 //! For the active robot it runs the human once per control step of that robot (each new
 //! `task_state.step`; the human's clock is `step / robot_control_rate_hz`, so it follows the
@@ -229,6 +230,9 @@ fn spec() -> NodeSpec {
             .describe("the robots' control rate: the human's clock is task_state.step / this"),
         ParamDecl::string("base_frame_id", "panda_link0")
             .describe("frame_id of the twists (the robot base frame)"),
+        ParamDecl::string("objects_topic", "objects/operator_view")
+            .read_only()
+            .describe("the robots' object-pose topic the human looks at (under /<robot>/): the sim's true poses; objects/ground_truth gives it the planner's noisy view"),
         ParamDecl::double("poll_period_s", 0.001)
             .units("s")
             .range_f64(0.0001, 0.05)
@@ -279,7 +283,7 @@ struct RobotIo {
 }
 
 impl RobotIo {
-    fn open(node: &mut RosNode, robot: &str) -> Result<Self> {
+    fn open(node: &mut RosNode, robot: &str, objects_topic: &str) -> Result<Self> {
         let sensor = qos::sensor();
         let topic = |name: &str| format!("/{robot}/{name}");
         Ok(Self {
@@ -294,7 +298,7 @@ impl RobotIo {
                 &sensor,
             )?,
             objects: node.create_subscription(
-                &topic("objects/ground_truth"),
+                &topic(objects_topic),
                 msg::ObjectStateArray::message_type_name(),
                 &sensor,
             )?,
@@ -333,7 +337,7 @@ impl RobotIo {
         while let Ok(Some((m, _))) = self.objects.take() {
             match object_poses_from_msg(&m) {
                 Ok(o) => self.last_objects = Some(o),
-                Err(e) => log::warn!("{robot}: objects/ground_truth: {e}"),
+                Err(e) => log::warn!("{robot}: objects: {e}"),
             }
         }
         let before = self.last_task.as_ref().map(|t| (t.step, t.seed));
@@ -423,6 +427,7 @@ fn run() -> Result<ExitCode> {
     let rate_hz = p.f64("robot_control_rate_hz")?;
     let frame = p.str("base_frame_id")?.to_string();
     let poll = Duration::from_secs_f64(p.f64("poll_period_s")?);
+    let objects_topic = p.str("objects_topic")?.trim_start_matches('/').to_string();
 
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
@@ -489,7 +494,10 @@ fn run() -> Result<ExitCode> {
                         log::warn!("robot name {name:?} is not a valid namespace; ignored");
                         continue;
                     }
-                    robots.insert(name.clone(), RobotIo::open(&mut node, name)?);
+                    robots.insert(
+                        name.clone(),
+                        RobotIo::open(&mut node, name, &objects_topic)?,
+                    );
                     log::info!("watching {name}");
                 }
             }

@@ -2,8 +2,10 @@
 //! Franka Panda with a camera (DESIGN.md's ROS graph table), in its namespace:
 //!
 //! publishes `joint_states`, `ee_pose`, `objects/ground_truth`, `task_state` (latched) every
-//! control step, `camera/front/points`, `camera/front/image_raw` and `camera/wrist/image_raw`
-//! at their rates while someone subscribes, and `/clock`; subscribes to
+//! control step, `objects/operator_view` (the true poses, for the scripted operator only:
+//! decision 0007) every control step while someone subscribes, `camera/front/points`,
+//! `camera/front/image_raw` and `camera/wrist/image_raw` at their rates while someone
+//! subscribes, and `/clock`; subscribes to
 //! `joint_position_controller/commands`, `osc_controller/delta_twist_cmds` and
 //! `gripper_controller/commands`; serves `controller_manager/switch_controller` and `reset`.
 //!
@@ -148,6 +150,9 @@ struct Io {
     joint_states: Publisher<sensor_msgs::JointState>,
     ee_pose: Publisher<geometry_msgs::PoseStamped>,
     objects: Publisher<msg::ObjectStateArray>,
+    /// The true poses, what a person watching the robot sees (decision 0007): for the scripted
+    /// operator, never for the planner.
+    operator_view: Publisher<msg::ObjectStateArray>,
     task_state: Publisher<msg::TaskState>,
     clock: Option<Publisher<Clock>>,
     points: CameraTopic<PointCloud2>,
@@ -190,6 +195,11 @@ fn open(node: &mut RosNode, p: &Params) -> Result<Io> {
         )?,
         objects: node.create_publisher(
             "objects/ground_truth",
+            msg::ObjectStateArray::message_type_name(),
+            &sensor,
+        )?,
+        operator_view: node.create_publisher(
+            "objects/operator_view",
             msg::ObjectStateArray::message_type_name(),
             &sensor,
         )?,
@@ -416,6 +426,11 @@ fn run() -> Result<ExitCode> {
         let _ = io
             .objects
             .publish(conv::objects_msg(&sim.objects(true), hdr(&base_frame)));
+        if io.operator_view.get_subscription_count(node.node()) > 0 {
+            let _ = io
+                .operator_view
+                .publish(conv::objects_msg(&sim.objects(false), hdr(&base_frame)));
+        }
         match sim.task_status() {
             Ok(status) => {
                 let _ = io
