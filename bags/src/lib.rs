@@ -19,8 +19,10 @@ pub mod dds;
 #[cfg(feature = "node")]
 pub mod driver;
 pub mod encoder;
+pub mod export;
 pub mod metadata;
 pub mod msgdef;
+pub mod npz;
 pub mod qos;
 pub mod reader;
 pub mod recorder;

@@ -4,7 +4,9 @@
 //! - `hitl_bags reindex DIR`: rebuild `metadata.yaml` and the MCAP summary of a bag whose
 //!   writer was killed;
 //! - `hitl_bags learn-constraints --task T BAGS... -o FILE [--delta-m D]`: the constraints file
-//!   of decision 0006 from the human segments of recorded demos.
+//!   of decision 0006 from the human segments of recorded demos;
+//! - `hitl_bags export BAGS... -o FILE.npz [--task T] [--valid F]`: the human segments as
+//!   training data, the arrays of `scripts/export_robomimic.py` in a NumPy `.npz`.
 //!
 //! Exits non-zero (with the reason on stderr) when a bag is missing or corrupt.
 
@@ -55,9 +57,27 @@ enum Cmd {
         /// Output file.
         #[arg(short, long)]
         output: PathBuf,
-        /// Smallest distance between the two objects at the pre-contact state, m.
+        /// Clearance at the pre-contact state: the smallest distance between the two objects'
+        /// shapes, m.
         #[arg(long, default_value_t = 0.05)]
         delta_m: f64,
+    },
+    /// Export the human segments as training data: robomimic's arrays (as
+    /// scripts/export_robomimic.py writes them to HDF5) in a NumPy .npz; HDF5 attributes in
+    /// its member attributes.json. Exits 1 when no demo was exported.
+    Export {
+        /// Bag directories.
+        #[arg(required = true)]
+        bags: Vec<PathBuf>,
+        /// Output file (.npz).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Task id (env_args.env_name).
+        #[arg(long, default_value = "square")]
+        task: String,
+        /// Fraction of the demos in mask/valid (the last ones; at least one of two or more).
+        #[arg(long, default_value_t = 0.1)]
+        valid: f64,
     },
 }
 
@@ -263,6 +283,25 @@ fn main() -> Result<()> {
                 );
             }
             println!("{} written", output.display());
+        }
+        Cmd::Export {
+            bags,
+            output,
+            task,
+            valid,
+        } => {
+            let summary = bags::export::export_npz(&bags, &output, &task, valid)
+                .with_context(|| format!("cannot write {}", output.display()))?;
+            for s in &summary.skipped {
+                eprintln!("{s}");
+            }
+            println!(
+                "{}",
+                json!({ "demos": summary.demos, "samples": summary.samples })
+            );
+            if summary.demos == 0 {
+                std::process::exit(1);
+            }
         }
     }
     Ok(())
