@@ -6,11 +6,12 @@
 //! ```text
 //! cargo bench -p perception --bench sim_eval -- [--seeds N] [--seed-start S] [--tasks a,b]
 //!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]      (pipeline parameters, defaults otherwise)
+//!     [--repeat N]     (run the pipeline N times per scene; times are the per-scene medians)
 //! ```
 //! One JSON line per scene, then one summary line per task and an overall summary last: the
 //! fraction of non-occluded objects (visible fraction ≥ 0.5) within L1 (5 mm and 5°; objects
 //! without a pose count as misses), median and maximum errors, and pipeline times (CPU ms of
-//! this thread, wall ms). Release profile (the bench profile), single thread.
+//! this thread, wall ms; the median CPU ms of each stage as `median_stage_cpu_ms`). Release profile (the bench profile), single thread.
 
 #[path = "../tests/common/sim_scene.rs"]
 mod sim_scene;
@@ -44,6 +45,8 @@ struct Tally {
     r_err: Vec<f64>,
     cpu_ms: Vec<f64>,
     wall_ms: Vec<f64>,
+    /// Per stage (input, plane, segment, voxel, cluster, color, pose): CPU ms per scene.
+    stage_cpu_ms: [Vec<f64>; 7],
     render_ms: Vec<f64>,
     misses: Vec<Value>,
 }
@@ -86,6 +89,9 @@ impl Tally {
         self.r_err.extend(&other.r_err);
         self.cpu_ms.extend(&other.cpu_ms);
         self.wall_ms.extend(&other.wall_ms);
+        for (a, b) in self.stage_cpu_ms.iter_mut().zip(&other.stage_cpu_ms) {
+            a.extend(b);
+        }
         self.render_ms.extend(&other.render_ms);
         self.misses.extend(other.misses.iter().cloned());
     }
@@ -109,13 +115,40 @@ impl Tally {
             "median_cpu_ms": r(median(&self.cpu_ms), 2),
             "max_cpu_ms": r(max(&self.cpu_ms), 2),
             "median_wall_ms": r(median(&self.wall_ms), 2),
+            "median_stage_cpu_ms": STAGES
+                .iter()
+                .zip(&self.stage_cpu_ms)
+                .map(|(name, v)| (name.to_string(), json!(r(median(v), 2))))
+                .collect::<serde_json::Map<String, Value>>(),
             "median_sim_render_ms": r(median(&self.render_ms), 1),
             "misses": self.misses,
         })
     }
 }
 
+/// Stage names, in pipeline order.
+const STAGES: [&str; 7] = [
+    "input", "plane", "segment", "voxel", "cluster", "color", "pose",
+];
+
+fn stage_values(t: &perception::pipeline::StageTimes) -> [f64; 7] {
+    [
+        t.input_ms,
+        t.plane_ms,
+        t.segment_ms,
+        t.voxel_ms,
+        t.cluster_ms,
+        t.color_ms,
+        t.pose_ms,
+    ]
+}
+
+fn median_or_zero(v: &[f64]) -> f64 {
+    median(v).unwrap_or(0.0)
+}
+
 fn main() -> Result<()> {
+    let mut repeat = 1usize;
     let mut seeds = 20u64;
     let mut seed_start = 0u64;
     let mut tasks: Vec<String> = ["square", "stack_three", "coffee"]
@@ -145,6 +178,12 @@ fn main() -> Result<()> {
             "--refine-max" => {
                 params.pose.refine_max = args.next().context("--refine-max N")?.parse()?
             }
+            "--repeat" => {
+                repeat = args.next().context("--repeat N")?.parse()?;
+                if repeat == 0 {
+                    bail!("--repeat must be at least 1");
+                }
+            }
             // cargo bench passes --bench to harness-less benches.
             "--bench" => {}
             other => bail!("unknown argument {other:?} (see the file header for the options)"),
@@ -173,9 +212,43 @@ fn main() -> Result<()> {
                     continue;
                 }
             };
-            let tm = result.estimate.timings;
+            let mut tm = result.estimate.timings;
+            if repeat > 1 {
+                // Per-scene medians over the repeats (the first run is one of them).
+                let mut runs = vec![tm];
+                for _ in 1..repeat {
+                    let e = pipeline.estimate_from(
+                        &scene.cloud,
+                        &scene.world_from_base,
+                        &scene.world_from_camera.translation.vector,
+                        &models.table,
+                    )?;
+                    runs.push(e.timings);
+                }
+                let med = |f: &dyn Fn(&perception::pipeline::StageTimings) -> f64| {
+                    median_or_zero(&runs.iter().map(f).collect::<Vec<_>>())
+                };
+                tm.cpu.total_ms = med(&|t| t.cpu.total_ms);
+                tm.wall.total_ms = med(&|t| t.wall.total_ms);
+                let stages: Vec<[f64; 7]> = runs.iter().map(|t| stage_values(&t.cpu)).collect();
+                let m: Vec<f64> = (0..7)
+                    .map(|k| median_or_zero(&stages.iter().map(|s| s[k]).collect::<Vec<_>>()))
+                    .collect();
+                (
+                    tm.cpu.input_ms,
+                    tm.cpu.plane_ms,
+                    tm.cpu.segment_ms,
+                    tm.cpu.voxel_ms,
+                    tm.cpu.cluster_ms,
+                    tm.cpu.color_ms,
+                    tm.cpu.pose_ms,
+                ) = (m[0], m[1], m[2], m[3], m[4], m[5], m[6]);
+            }
             tally.cpu_ms.push(tm.cpu.total_ms);
             tally.wall_ms.push(tm.wall.total_ms);
+            for (v, x) in tally.stage_cpu_ms.iter_mut().zip(stage_values(&tm.cpu)) {
+                v.push(x);
+            }
             for o in &result.objects {
                 tally.add(task_name, seed, o);
             }
@@ -185,6 +258,7 @@ fn main() -> Result<()> {
                     "task": task_name,
                     "seed": seed,
                     "cpu_ms": round(tm.cpu.total_ms, 3),
+                    "stage_cpu_ms": stage_values(&tm.cpu).map(|v| round(v, 3)),
                     "wall_ms": round(tm.wall.total_ms, 3),
                     "counts": result.estimate.counts,
                     "unmatched_clusters": result.estimate.clusters.iter().filter(|c| c.model_id.is_none()).count(),

@@ -53,28 +53,39 @@ impl KdTree {
     }
 
     /// The nearest point to `q` within `max_dist2` (squared distance, m²): `(index, dist²)`.
+    ///
+    /// A far child is visited only if the squared distance from `q` to its cell — summed over
+    /// the three axes, each axis's offset the one of the last split on it (Arya and Mount's
+    /// incremental distance) — is below the best so far: a tighter bound than the distance to
+    /// the one splitting plane, which matters when `q` is far from the points (the coarse ICP's
+    /// first iterations, 1–3 cm off a dense model).
     pub fn nearest_within(&self, q: [f32; 3], max_dist2: f32) -> Option<(usize, f32)> {
         if self.nodes.is_empty() {
             return None;
         }
         let (mut best_k, mut best_d) = (u32::MAX, max_dist2);
-        // Far children still to visit, with a lower bound on their squared distance. The tree
-        // is balanced (median splits over at most 2³² points), so its depth is below 33 and the
-        // stack never overflows.
-        let mut stack = [(0u32, 0f32); 64];
+        // Far children still to visit: (node, squared distance to its cell, per-axis squared
+        // offsets). The tree is balanced (median splits over at most 2³² points), so its depth
+        // is below 33: the stack holds at most one entry per level and never overflows.
+        let mut stack = [(0u32, 0f32, [0f32; 3]); 64];
         let mut sp = 0usize;
         let mut node = 0usize;
+        let (mut cell_d, mut offsets) = (0f32, [0f32; 3]);
         loop {
             match self.nodes[node] {
                 Node::Split { dim, value, right } => {
-                    let diff = q[dim as usize] - value;
+                    let d = dim as usize;
+                    let diff = q[d] - value;
                     let (near, far) = if diff < 0.0 {
                         (node + 1, right)
                     } else {
                         (right as usize, node as u32 + 1)
                     };
-                    if sp < stack.len() {
-                        stack[sp] = (far, diff * diff);
+                    let far_d = cell_d - offsets[d] + diff * diff;
+                    if far_d < best_d && sp < stack.len() {
+                        let mut far_offsets = offsets;
+                        far_offsets[d] = diff * diff;
+                        stack[sp] = (far, far_d, far_offsets);
                         sp += 1;
                     }
                     node = near;
@@ -97,9 +108,11 @@ impl KdTree {
                         .then(|| (self.indices[best_k as usize] as usize, best_d));
                 }
                 sp -= 1;
-                let (n, bound) = stack[sp];
+                let (n, bound, o) = stack[sp];
                 if bound < best_d {
                     node = n as usize;
+                    cell_d = bound;
+                    offsets = o;
                     break;
                 }
             }

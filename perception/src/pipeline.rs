@@ -56,8 +56,10 @@ pub struct PipelineParams {
     pub color_gate: f64,
     /// A cluster may extend at most this factor times the model's radius from its centroid.
     pub max_extent_ratio: f64,
-    /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair by more
-    /// than this (scores 0–1) gets no fine ICP and cannot be assigned.
+    /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair, or the
+    /// model's best pair (the same model on another cluster), by more than this (scores 0–1)
+    /// gets no fine ICP and cannot be assigned: a part of an object that DBSCAN split off (the
+    /// coffee machine's open lid) is not fitted with the whole object's model again.
     pub association_coarse_margin: f64,
     /// Pose estimation.
     pub pose: PoseParams,
@@ -479,16 +481,20 @@ impl Pipeline {
             })
             .collect();
         let mut best_coarse = vec![0.0f64; clusters.len()];
-        for (k, &(ci, _, _)) in gated.iter().enumerate() {
+        let mut best_coarse_model = vec![0.0f64; self.models.len()];
+        for (k, &(ci, mi, _)) in gated.iter().enumerate() {
             if let Some(c) = &coarse[k] {
                 best_coarse[ci] = best_coarse[ci].max(c.best_score());
+                best_coarse_model[mi] = best_coarse_model[mi].max(c.best_score());
             }
         }
         let mut fits: Vec<Option<PoseEstimate>> = vec![None; gated.len()];
         let mut cost = vec![vec![f64::INFINITY; self.models.len()]; clusters.len()];
         for (k, &(ci, mi, cd)) in gated.iter().enumerate() {
             let Some(c) = &coarse[k] else { continue };
-            if c.best_score() < best_coarse[ci] - p.association_coarse_margin {
+            if c.best_score() < best_coarse[ci] - p.association_coarse_margin
+                || c.best_score() < best_coarse_model[mi] - p.association_coarse_margin
+            {
                 continue;
             }
             let fit = refine_pose(

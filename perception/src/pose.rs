@@ -22,6 +22,13 @@ pub struct PreparedModel {
     pub model: ObjectModel,
     /// Its points as an ICP target.
     pub target: IcpTarget,
+    /// The coarse ICP's target: for a model of more than [`COARSE_TARGET_MIN_POINTS`] points,
+    /// one point per [`COARSE_TARGET_SPACING_M`] cell and normal octant (opposite faces of a
+    /// thin part both stay); otherwise `None` (the coarse ICP uses `target`). A coarse
+    /// correspondence search 1–3 cm off a dense model visits many points; a quarter of them
+    /// gives the same alignment (the point-to-plane step uses the target's tangent planes),
+    /// and the hypotheses are still scored against the full model.
+    pub coarse_target: Option<IcpTarget>,
     /// Lowest z of the model points (the resting face), metres, model frame.
     pub z_min_m: f64,
     /// Largest distance of a model point from the z axis, metres.
@@ -32,10 +39,37 @@ pub struct PreparedModel {
     pub principal_yaw_rad: f64,
 }
 
+/// Models with more points than this get a thinned coarse ICP target
+/// ([`PreparedModel::coarse_target`]): the coffee machine (about 19 000 points at 2.5 mm) does,
+/// the nut, pegs, cubes and pod (under 4 000) do not.
+pub const COARSE_TARGET_MIN_POINTS: usize = 4000;
+/// Cell edge of the thinned coarse target, metres (twice the task models' 2.5 mm spacing).
+pub const COARSE_TARGET_SPACING_M: f64 = 0.005;
+
+/// One point per `spacing_m` cell and normal octant.
+fn thinned(points: &[[f32; 3]], normals: &[[f32; 3]], spacing_m: f64) -> IcpTarget {
+    let inv = (1.0 / spacing_m) as f32;
+    let mut seen = std::collections::HashSet::new();
+    let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+    for (p, n) in points.iter().zip(normals) {
+        let cell = p.map(|v| (v * inv).floor() as i32);
+        let octant =
+            u8::from(n[0] >= 0.0) | u8::from(n[1] >= 0.0) << 1 | u8::from(n[2] >= 0.0) << 2;
+        if seen.insert((cell, octant)) {
+            pts.push(*p);
+            nrm.push(*n);
+        }
+    }
+    IcpTarget::new(pts, nrm)
+}
+
 impl PreparedModel {
     /// Prepares `model`.
     pub fn new(model: ObjectModel) -> Self {
         let target = IcpTarget::new(model.points.clone(), model.normals.clone());
+        let coarse_target = (model.points.len() > COARSE_TARGET_MIN_POINTS
+            && model.normals.len() == model.points.len())
+        .then(|| thinned(&model.points, &model.normals, COARSE_TARGET_SPACING_M));
         let (lo, _) = model.bounds();
         let pts: Vec<Vector3<f64>> = model.points.iter().map(|p| crate::util::v64(*p)).collect();
         let radius_xy_m = pts.iter().map(|p| p.xy().norm()).fold(0.0, f64::max);
@@ -44,6 +78,7 @@ impl PreparedModel {
         Self {
             model,
             target,
+            coarse_target,
             z_min_m: lo[2],
             radius_xy_m,
             radius_m,
@@ -374,15 +409,40 @@ pub fn coarse_fit(
     check_cluster(cluster)?;
     let pts: Vec<Vector3<f64>> = cluster.iter().map(|p| crate::util::v64(*p)).collect();
     let hyps = initial_hypotheses(&pts, model, table, camera_world, params);
+    // The points ICP scores (finite, strided as `icp` strides them), for rescoring a fit made
+    // on the thinned target against the full model.
+    let finite: Vec<Vector3<f64>> = pts
+        .iter()
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    let stride = if params.coarse.max_source_points > 0 {
+        finite
+            .len()
+            .div_ceil(params.coarse.max_source_points)
+            .max(1)
+    } else {
+        1
+    };
+    let sample: Vec<Vector3<f64>> = finite.into_iter().step_by(stride).collect();
     let mut ranked = Vec::with_capacity(hyps.len());
     for h in &hyps {
-        let r = icp(
+        let mut r = icp(
             cluster,
-            &model.target,
+            model.coarse_target.as_ref().unwrap_or(&model.target),
             &h.inverse(),
             &params.coarse,
             Some(*camera_world),
         )?;
+        if model.coarse_target.is_some() {
+            (r.fitness, r.inlier_rmse_m) = crate::icp::score(
+                &sample,
+                &model.target,
+                &r.transform,
+                params.coarse.inlier_distance_m,
+                Some(*camera_world),
+            );
+        }
         ranked.push((
             hypothesis_score(r.fitness, r.inlier_rmse_m, params.coarse.inlier_distance_m),
             r,
