@@ -841,7 +841,7 @@ mod tests {
         );
         // Exactly: the nearest points are the peg's top edge and the nut's inner bottom edge,
         // 6.75 mm apart sideways, so the gap in z must be >= sqrt(0.05² − 0.00675²) = 4.954 cm
-        // (less than clearance::COVER_TOLERANCE_M more may be asked); states come every 5 mm:
+        // (the clearance is exact between boxes); states come every 5 mm:
         // at 0.1625 in the peg frame the gap in z is 5.25 cm (clearance 5.29 cm), at 0.1575
         // only 4.75 cm (clearance 4.80 cm).
         assert!((p[2] - 0.1625).abs() < 1e-9, "{}", p[2]);
