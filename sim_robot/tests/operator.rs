@@ -123,6 +123,7 @@ fn attach_inserts_each_piece_and_the_tool_hang_frame() {
         ("three_piece_assembly", "piece_1", "base"),
         ("three_piece_assembly", "piece_2", "piece_1"),
         ("tool_hang", "frame", "stand"),
+        ("tool_hang", "tool", "frame"),
     ] {
         let mut s = sim(task, 2);
         pre_contact(&mut s, object, target, 0.003, 0.05, 2).unwrap();
@@ -141,27 +142,17 @@ fn attach_inserts_each_piece_and_the_tool_hang_frame() {
 
 #[test]
 fn a_goal_without_a_skill_is_given_up_not_claimed_done() {
-    // Tool Hang's second step (hanging the tool) is beyond the scripted human: with the frame
-    // in place it neither moves nor says done.
-    let mut s = sim("tool_hang", 1);
-    let frame = s.world().object_index("frame").unwrap();
-    let stand = s.world().object_index("stand").unwrap();
-    let mut placed = s.world().object_pose(stand)
-        * hitl_core::se3::Pose::translation(0.0, 0.045, 0.17 + 0.01625 + 0.0005);
-    placed.rotation = nalgebra::UnitQuaternion::identity();
-    s.world_mut().set_object_pose(frame, &placed);
+    // Picking Tool Hang's frame up from the table (it lies flat: a regrasp) is beyond the
+    // scripted human: conventional teleoperation of Tool Hang neither moves nor says done.
     let h0 = human("tool_hang", 1, HumanModel::default());
     assert!(!h0.supports(NeededAction::FullTeleop));
     assert!(h0.supports(NeededAction::Attach));
+    let mut s = sim("tool_hang", 1);
+    let tcp0 = s.ee_pose_in_base();
     let mut h = human("tool_hang", 1, HumanModel::default());
-    let r = run_trial(
-        &mut s,
-        &mut h,
-        NeededAction::Attach,
-        Some(("tool", "frame")),
-        40,
-    )
-    .unwrap();
+    let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 40).unwrap();
     assert!(!r.success && r.done_steps.is_none(), "{r:?}");
     assert_eq!(h.phase(), sim_robot::operator::Phase::GaveUp);
+    let moved = (s.ee_pose_in_base().translation.vector - tcp0.translation.vector).norm();
+    assert!(moved < 1e-3, "the hand moved {moved} m");
 }

@@ -466,7 +466,8 @@ impl ScriptedOperator {
                 }
             }
         }
-        if self.grasp.is_none() && self.grasp_spec().is_none() && !self.object_placed(obs) {
+        let can_pick = self.grasp_spec().is_some_and(|g| g.from_rest);
+        if self.grasp.is_none() && !can_pick && !self.object_placed(obs) {
             log::warn!(
                 "operator: cannot pick {:?} in task {}; giving up",
                 self.current,
@@ -562,8 +563,7 @@ impl ScriptedOperator {
             self.current_object(obs),
             self.current_target(obs),
         ) {
-            let dz = o.translation.z - t.translation.z;
-            self.hover_dz_m = dz.clamp(p.clear_dz_m, p.hover_dz_m);
+            self.hover_dz_m = p.height(&o, &t).clamp(p.clear_dz_m, p.hover_dz_m);
         }
         self.next(Phase::Hover, obs);
     }
@@ -598,7 +598,13 @@ impl ScriptedOperator {
     ) -> (GoalDistance, bool, [f64; 6]) {
         // A large turn goes the way that keeps the last joint in range (not necessarily the
         // shorter way), through a goal at most 1 rad ahead.
-        let turn = hand_turn(goal) - hand_turn(&obs.ee_pose);
+        // (Only for a hand pointing down or nearly: the turn is the hand's yaw.)
+        let level = |p: &Pose| (p.rotation * Vector3::x()).z.abs() < 0.7;
+        let turn = if level(goal) && level(&obs.ee_pose) {
+            hand_turn(goal) - hand_turn(&obs.ee_pose)
+        } else {
+            0.0
+        };
         let mut via = *goal;
         if turn.abs() > 1.0 {
             via.rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.signum())
@@ -791,7 +797,7 @@ impl ScriptedOperator {
                 };
                 let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
                 let low_enough = match (self.current_object(obs), self.current_target(obs)) {
-                    (Some(o), Some(t)) => o.translation.z - t.translation.z <= p.release_dz_m,
+                    (Some(o), Some(t)) => p.height(&o, &t) <= p.release_dz_m,
                     _ => false,
                 };
                 if self.reached(&d, 1.0) || (low_enough && (stalled || d.position_m < 0.005)) {
@@ -805,7 +811,11 @@ impl ScriptedOperator {
             }
             Phase::BackOff => {
                 let mut goal = self.tcp_at_entry;
-                goal.translation.z += BACK_OFF_M;
+                let back = match (self.place_spec(), self.current_target(obs)) {
+                    (Some(p), Some(t)) => p.back(&t),
+                    _ => Vector3::z(),
+                };
+                goal.translation.vector += back * BACK_OFF_M;
                 let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
                 if self.reached(&d, 1.0) || stalled {
                     self.start_hover(obs);
@@ -842,7 +852,11 @@ impl ScriptedOperator {
             }
             Phase::Retreat => {
                 let mut goal = self.tcp_at_entry;
-                goal.translation.z += RETREAT_HEIGHT_M;
+                let away = match (self.place_spec(), self.current_target_frame(obs)) {
+                    (Some(p), Some(t)) => p.retreat(&t),
+                    _ => Vector3::z(),
+                };
+                goal.translation.vector += away * RETREAT_HEIGHT_M;
                 let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
                 if self.reached(&d, 2.0) || stalled {
                     self.next(Phase::Check, obs);

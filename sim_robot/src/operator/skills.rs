@@ -55,6 +55,10 @@ pub(crate) struct GraspSpec {
     pub fumble_direction_in_object: Vector3<f64>,
     /// Finger position (each finger) when closed on the object, m.
     pub finger_m: f64,
+    /// Whether the human can pick the object up where it starts (top-down, the object upright
+    /// or lying as the grasp expects); false for Tool Hang's frame, which lies flat and would
+    /// need a regrasp.
+    pub from_rest: bool,
 }
 
 /// How an object goes onto its target.
@@ -82,7 +86,52 @@ pub(crate) struct PlaceSpec {
     /// After the object is in: TCP waypoints in the target frame that close a lid (pushed with
     /// the closed fingers, the hand's x axis along the target's); empty for none.
     pub lid_push_path_in_target: &'static [[f64; 3]],
+    /// Along which axis and in which orientation the object goes in.
+    pub axes: PlaceAxes,
 }
+
+/// The axes of a place: which point of the object goes to the anchor, along which direction,
+/// in which orientation, and where the hand goes after letting go.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PlaceAxes {
+    /// The point of the object that goes to the anchor (object frame), m. Only a place with a
+    /// fixed orientation (`object_axes_in_target`) may move it off the object's origin.
+    pub point_in_object: [f64; 3],
+    /// The direction the object goes in along (target frame, unit): the heights above are
+    /// distances against it. `None`: straight down in the base frame, whatever the target's
+    /// tilt (all but the tool hung on Tool Hang's frame).
+    pub approach_in_target: Option<[f64; 3]>,
+    /// The object's x and z axes in the target frame when placed, for a place whose object
+    /// orientation is fixed relative to the target; `None`: the object keeps its tilt and
+    /// only its yaw is matched (modulo `yaw_symmetry_rad`).
+    pub object_axes_in_target: Option<[[f64; 3]; 2]>,
+    /// The hand's retreat direction after letting go (target frame, unit); `None`: straight
+    /// up in the base frame.
+    pub retreat_in_target: Option<[f64; 3]>,
+    /// Yaw of the placed object relative to the target when a hand-over state is built with
+    /// this goal already achieved (`trial::pre_contact`), rad.
+    pub placed_yaw_rad: f64,
+}
+
+impl PlaceAxes {
+    /// An object put down from above at its own origin, keeping its tilt, the hand retreating
+    /// up.
+    pub const FROM_ABOVE: Self = Self {
+        point_in_object: [0.0; 3],
+        approach_in_target: None,
+        object_axes_in_target: None,
+        retreat_in_target: None,
+        placed_yaw_rad: 0.0,
+    };
+}
+
+/// The tool is hung leaning 45° in its plane (its foot towards the robot): hanging straight
+/// down from the frame's arm (0.186 m over the table) its far end (0.2 m below the ring's
+/// centre) would be in the table. At 45° a face of the ring's octagon is on top, as hanging
+/// straight, which is the one way it passes over the hook (other turns interfere by up to
+/// 0.75 mm). Released, it swings down until its foot rests on the table.
+const HANG_TILT_SIN: f64 = std::f64::consts::FRAC_1_SQRT_2;
+const HANG_TILT_COS: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
 /// The skills of one task.
 #[derive(Debug, Clone, PartialEq)]
@@ -108,6 +157,7 @@ pub const SUPPORTED_TASKS: [&str; 9] = [
 fn cube(half_m: f64) -> GraspSpec {
     GraspSpec {
         finger_m: half_m,
+        from_rest: true,
         point_in_object: Vector3::zeros(),
         yaw_symmetry_rad: FRAC_PI_2,
         tcp_above_m: 0.005,
@@ -133,6 +183,7 @@ impl TaskSkills {
                         tcp_above_m: 0.004,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.01,
+                        from_rest: true,
                     },
                 );
                 // Peg frame at its centre (0.1 below its top); the nut (0.02 thick, frame at the
@@ -150,6 +201,7 @@ impl TaskSkills {
                         search_step_m: 0.004,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
             }
@@ -170,6 +222,7 @@ impl TaskSkills {
                         search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
                 places.insert(
@@ -184,6 +237,7 @@ impl TaskSkills {
                         search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
             }
@@ -201,6 +255,7 @@ impl TaskSkills {
                         tcp_above_m: 0.0,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.0243,
+                        from_rest: true,
                     },
                 );
                 // Heights over the holder's axis site (machine frame (-0.045, 0, 0.12), the
@@ -229,6 +284,7 @@ impl TaskSkills {
                             [-0.065, 0.0, 0.18],
                             [-0.065, 0.0, 0.28],
                         ],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
             }
@@ -244,6 +300,7 @@ impl TaskSkills {
                         tcp_above_m: 0.004,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.017,
+                        from_rest: true,
                     },
                 );
                 // Piece 2's ring (a 0.04 hole) over piece 1's knob (0.034, 3 mm clearance per
@@ -262,6 +319,7 @@ impl TaskSkills {
                         search_step_m: 0.002,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
                 grasps.insert(
@@ -272,6 +330,7 @@ impl TaskSkills {
                         tcp_above_m: 0.004,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.017,
+                        from_rest: true,
                     },
                 );
                 // Into the base's 0.114 hole (6 mm clearance per side), standing on the table:
@@ -288,14 +347,14 @@ impl TaskSkills {
                         search_step_m: 0.003,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
+                        axes: PlaceAxes::FROM_ABOVE,
                     },
                 );
             }
             "tool_hang" | "tool_hang_broad" => {
                 // The frame by its grip (a 0.0254 cylinder around the arm, centre 0.0375 from
-                // the corner), rod down, the hand's x along the arm. Hanging the tool (its ring
-                // threaded over the arm's end) is beyond the human here, and so is picking the
-                // frame up from the table (it lies flat: a regrasp to stand it up).
+                // the corner), rod down, the hand's x along the arm. Picking the frame up from
+                // the table is beyond the human here (it lies flat: a regrasp to stand it up).
                 grasps.insert(
                     s("frame"),
                     GraspSpec {
@@ -304,6 +363,54 @@ impl TaskSkills {
                         tcp_above_m: 0.004,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.0127,
+                        from_rest: false,
+                    },
+                );
+                // The tool by its foam grip (0.025 wide, mid-handle), across it, the hand's x
+                // along the handle: lying flat that is a top-down grasp; hung, the same grasp
+                // has the hand horizontal.
+                grasps.insert(
+                    s("tool"),
+                    GraspSpec {
+                        point_in_object: Vector3::zeros(),
+                        yaw_symmetry_rad: PI,
+                        tcp_above_m: 0.004,
+                        fumble_direction_in_object: Vector3::x(),
+                        finger_m: 0.0125,
+                        from_rest: true,
+                    },
+                );
+                // The tool's ring (hole 1, 0.094 out along the handle) threaded onto the
+                // frame's arm from beyond its end: the tool upright (its x up, the ring on
+                // top), its plane across the arm (its z along the arm, the hand outside the
+                // end), the ring centred 6 mm over the arm's axis, where the arm with the hook
+                // at its end is centred (0.0195 tall against the ring's 0.0194 across its
+                // faces: it passes within the sim's 1 mm contact tolerance), then in to
+                // 0.0765 from the corner (between the grip and the hook) and let go: it drops
+                // onto the arm and hangs. The ring clears the hook's end with its centre
+                // 0.0183 beyond the anchor, and is past the hook 0.0037 beyond it.
+                places.insert(
+                    (s("tool"), s("frame")),
+                    PlaceSpec {
+                        yaw_symmetry_rad: TAU,
+                        final_dz_m: 0.0,
+                        clear_dz_m: 0.022,
+                        hover_dz_m: 0.03,
+                        release_dz_m: 0.002,
+                        align_tolerance_m: 0.0005,
+                        search_step_m: 0.0005,
+                        anchor_in_target: [0.0765, 0.0, 0.006],
+                        lid_push_path_in_target: &[],
+                        axes: PlaceAxes {
+                            point_in_object: [0.094, 0.0, 0.0],
+                            approach_in_target: Some([-1.0, 0.0, 0.0]),
+                            object_axes_in_target: Some([
+                                [0.0, -HANG_TILT_SIN, HANG_TILT_COS],
+                                [1.0, 0.0, 0.0],
+                            ]),
+                            retreat_in_target: Some([1.0, 0.0, 0.0]),
+                            placed_yaw_rad: 0.0,
+                        },
                     },
                 );
                 // The rod (0.0075 square, tip 0.17625 under the corner) into the column's
@@ -322,6 +429,13 @@ impl TaskSkills {
                         search_step_m: 0.0015,
                         anchor_in_target: [0.0, 0.045, 0.17],
                         lid_push_path_in_target: &[],
+                        // Inserted with the arm pointing along the stand's +y (clear of the
+                        // base plate): the hand that hangs the tool then reaches the arm's end
+                        // from the side.
+                        axes: PlaceAxes {
+                            placed_yaw_rad: FRAC_PI_2,
+                            ..PlaceAxes::FROM_ABOVE
+                        },
                     },
                 );
             }
@@ -348,7 +462,7 @@ impl TaskSkills {
     /// Whether the human can pick `object` and put it on `target` (a whole goal, as
     /// `full_teleop` needs).
     pub fn can_pick_and_place(&self, object: &str, target: &str) -> bool {
-        self.grasp(object).is_some() && self.place(object, target).is_some()
+        self.grasp(object).is_some_and(|g| g.from_rest) && self.place(object, target).is_some()
     }
 
     /// The grasp of `object`.
@@ -394,6 +508,17 @@ fn candidates(base: f64, symmetry: f64) -> impl Iterator<Item = f64> {
 }
 
 impl GraspSpec {
+    /// The TCP in the object frame for this grasp, the hand turned by `turn_rad` about the
+    /// object's z among the symmetric ways: the hand's z against the object's z, its x along
+    /// the object's x (turned), the TCP `tcp_above_m` over the grasp point.
+    pub fn object_to_tcp(&self, turn_rad: f64) -> Pose {
+        Pose::from_parts(
+            Translation3::from(self.point_in_object + Vector3::new(0.0, 0.0, self.tcp_above_m)),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad)
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
+        )
+    }
+
     /// The TCP pose grasping an object at `object` (base frame), offset by `aim` (base frame)
     /// and `aim_yaw`. Among the symmetric hand yaws the one that turns the hand least from
     /// `tcp_now` (within the last joint's range) is taken; `variant` > 0 asks for another way
@@ -431,6 +556,44 @@ impl PlaceSpec {
         target * Pose::translation(x, y, z)
     }
 
+    /// The direction against the approach (up, for a place from above), base frame, for a
+    /// target (or its anchor) at `target`.
+    pub fn back(&self, target: &Pose) -> Vector3<f64> {
+        self.axes
+            .approach_in_target
+            .map_or(Vector3::z(), |a| -(target.rotation * Vector3::from(a)))
+    }
+
+    /// The hand's retreat direction after letting go, base frame.
+    pub fn retreat(&self, target: &Pose) -> Vector3<f64> {
+        self.axes
+            .retreat_in_target
+            .map_or(Vector3::z(), |r| target.rotation * Vector3::from(r))
+    }
+
+    /// The object's placing point (base frame) for an object at `object`.
+    pub fn point(&self, object: &Pose) -> Vector3<f64> {
+        (object * nalgebra::Point3::from(Vector3::from(self.axes.point_in_object))).coords
+    }
+
+    /// How far the object's point is out from the anchor `anchor`, against the approach (its
+    /// height over the anchor for a place from above), m.
+    pub fn height(&self, object: &Pose, anchor: &Pose) -> f64 {
+        (self.point(object) - anchor.translation.vector).dot(&self.back(anchor))
+    }
+
+    /// The fixed placed orientation of the object relative to the target, if any.
+    pub fn object_rotation_in_target(&self) -> Option<UnitQuaternion<f64>> {
+        let [x, z] = self.axes.object_axes_in_target?;
+        let (x, z) = (Vector3::from(x), Vector3::from(z));
+        let y = z.cross(&x);
+        Some(UnitQuaternion::from_rotation_matrix(
+            &nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[
+                x, y, z,
+            ])),
+        ))
+    }
+
     /// The object's goal pose over `target` at height `dz_m`, for an object now at `object`
     /// held at `object_to_tcp` (`object⁻¹ · tcp`): the yaw is the symmetric choice that keeps
     /// the hand short of the target (nearer the robot), within the wrist's travel, turning the
@@ -444,8 +607,15 @@ impl PlaceSpec {
         aim: Vector3<f64>,
         aim_yaw: f64,
     ) -> Pose {
+        let p = target.translation.vector + self.back(target) * dz_m + aim;
+        if let Some(r) = self.object_rotation_in_target() {
+            // A fixed orientation: the object's point at `p`.
+            let rot =
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), aim_yaw) * target.rotation * r;
+            let point = rot * Vector3::from(self.axes.point_in_object);
+            return Pose::from_parts(Translation3::from(p - point), rot);
+        }
         let yaw_now = yaw_of(object);
-        let p = target.translation.vector + Vector3::new(0.0, 0.0, dz_m) + aim;
         let at = |yaw: f64| {
             let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), wrap(yaw - yaw_now))
                 * object.rotation;
@@ -517,8 +687,10 @@ mod tests {
         let task = hitl_core::task::builtin("tool_hang").unwrap().unwrap();
         let skills = TaskSkills::for_task(&task).unwrap();
         assert!(skills.place("frame", "stand").is_some());
-        assert!(skills.place("tool", "frame").is_none());
-        assert!(!skills.can_pick_and_place("tool", "frame"));
+        assert!(skills.place("tool", "frame").is_some());
+        assert!(skills.can_pick_and_place("tool", "frame"));
+        // The frame lies flat: it is inserted from the hand, not picked up from the table.
+        assert!(!skills.can_pick_and_place("frame", "stand"));
         let mut other = task.clone();
         other.name = "no_such_task".into();
         let err = TaskSkills::for_task(&other).unwrap_err();

@@ -11,7 +11,7 @@ use hitl_core::{IkParams, IkSolver};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{rngs::ChaCha8Rng, RngExt, SeedableRng};
 
-use super::skills::{hand_turn, yaw_of, TaskSkills};
+use super::skills::{hand_turn, yaw_of, GraspSpec, TaskSkills};
 use super::{NeededAction, Observation, OperatorError, ScriptedOperator};
 use crate::{SimError, Simulator, Strictness};
 
@@ -193,9 +193,12 @@ fn ik(sim: &Simulator, tcp_in_base: &Pose) -> Option<[f64; 7]> {
 }
 
 /// Puts `sim` in the state TAMP hands over for `Attached(object, target)`: every earlier
-/// `Attached` goal achieved (its object set at its placed pose and settled), `object` held in
-/// the task's grasp, over its target at the height where it just clears it, off by up to
-/// `offset_m` horizontally and `yaw_offset_rad` in yaw (drawn from `seed`), the OSC active.
+/// `Attached` goal achieved (its object set at its placed pose and settled, turned by the
+/// place's `placed_yaw_rad`), `object` held in the task's grasp, over its target at the height
+/// where it just clears it (for a place along another axis, such as the tool hung on Tool
+/// Hang's frame: that far out along it, in its placed orientation), off by up to `offset_m`
+/// (horizontally; across the approach) and `yaw_offset_rad` in yaw (drawn from `seed`), the
+/// OSC active.
 pub fn pre_contact(
     sim: &mut Simulator,
     object: &str,
@@ -226,6 +229,8 @@ pub fn pre_contact(
         let (io, it) = (index(sim, &o)?, index(sim, &t)?);
         let tp = p.anchor(&sim.world().object_pose(it));
         let mut placed = tp;
+        placed.rotation *=
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), p.axes.placed_yaw_rad);
         placed.translation.z += p.final_dz_m + 0.0005;
         sim.world_mut().set_object_pose(io, &placed);
         for _ in 0..10 {
@@ -255,6 +260,31 @@ pub fn pre_contact(
         .round()
         .max(1.0) as usize;
     let mut best: Option<(f64, Pose, Pose)> = None;
+    if p.object_rotation_in_target().is_some() {
+        // A fixed placed orientation: the object at the clear distance, off across the
+        // approach, the hand in whichever of the grasp's symmetric ways the arm reaches with
+        // the most room to its joint limits.
+        let back = p.back(&target_in_base);
+        let across = back.cross(&Vector3::z());
+        let across = if across.norm() > 1e-6 {
+            across.normalize()
+        } else {
+            Vector3::x()
+        };
+        let off = across * (r * angle.cos()) + Vector3::z() * (r * angle.sin());
+        let obj = p.object_goal(
+            &target_in_base,
+            &Pose::identity(),
+            &target_in_base,
+            p.clear_dz_m,
+            off,
+            dyaw,
+        );
+        let q = reachable_grasp(sim, &g, &obj).ok_or_else(|| TrialError::Unreachable {
+            object: object.to_string(),
+        })?;
+        return hand_over(sim, &q, &g, io, &(base * obj));
+    }
     for k in 0..n {
         let yaw = yaw_of(&target_in_base) + k as f64 * p.yaw_symmetry_rad + dyaw;
         let mut obj = Pose::from_parts(
@@ -272,11 +302,45 @@ pub fn pre_contact(
     let q = ik(sim, &tcp).ok_or_else(|| TrialError::Unreachable {
         object: object.to_string(),
     })?;
-    // The fingers on the object, closed on it, as TAMP's grasp left them.
-    sim.world_mut().teleport_robot(&q, g.finger_m);
-    sim.world_mut().set_object_pose(io, &(base * obj));
+    hand_over(sim, &q, &g, io, &(base * obj))
+}
+
+/// The arm at `q` with the fingers closed on object `io` at `object_in_world`, held, the OSC
+/// active: as TAMP's grasp leaves them.
+fn hand_over(
+    sim: &mut Simulator,
+    q: &[f64; 7],
+    g: &GraspSpec,
+    io: usize,
+    object_in_world: &Pose,
+) -> Result<(), TrialError> {
+    sim.world_mut().teleport_robot(q, g.finger_m);
+    sim.world_mut().set_object_pose(io, object_in_world);
     sim.command_gripper(&[1.0])
         .map_err(|e| TrialError::Switch(e.to_string()))?;
     sim.world_mut().force_grasp(io);
     use_osc(sim)
+}
+
+/// The arm's joints for the grasp of an object at `object` (base frame, any orientation) that
+/// it reaches with the most room to its joint limits, among the grasp's symmetric hand poses.
+fn reachable_grasp(sim: &Simulator, g: &GraspSpec, object: &Pose) -> Option<[f64; 7]> {
+    let arm = &sim.world().panda().arm;
+    let (lo, hi) = (arm.lower_limits(), arm.upper_limits());
+    let n = (std::f64::consts::TAU / g.yaw_symmetry_rad)
+        .round()
+        .max(1.0) as usize;
+    (0..n)
+        .filter_map(|k| {
+            let tcp = object * g.object_to_tcp(k as f64 * g.yaw_symmetry_rad);
+            let q = ik(sim, &tcp)?;
+            let room = q
+                .iter()
+                .zip(lo.iter().zip(hi))
+                .map(|(q, (lo, hi))| (q - lo).min(hi - q))
+                .fold(f64::INFINITY, f64::min);
+            Some((room, q))
+        })
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, q)| q)
 }
