@@ -334,7 +334,8 @@ fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
 ///   `placement` (`hitl_core`: Three Piece Assembly, Tool Hang), its pre-attach placements
 ///   instead (the Tool Hang frame stood up over the column, the tool across the frame's arm
 ///   beyond its end);
-/// - `attach_grasp`: every untilted top-down grasp candidate of the object's shape
+/// - `attach_grasp`: every top-down grasp candidate (tilted ones too, tried after the
+///   straight ones) of the object's shape
 ///   ([`grasp_candidates`]) in its resting orientation (the region's `base_rpy`: how it is
 ///   picked from the table; the same grasp then holds it at the pre-attach pose, turned with
 ///   the hand) (Square: only those on the handle at
@@ -391,10 +392,8 @@ pub fn default_constraints(task: &TaskDef) -> Constraints {
         let grasps: Vec<GraspCandidate> = grasp_candidates(obj)
             .into_iter()
             .filter(|g| {
-                // Untilted and top-down when the object is upright.
-                if g.tilt_rad != 0.0 {
-                    return false;
-                }
+                // Top-down when the object rests upright (tilted grasps included: the
+                // sampler tries them after the straight ones).
                 let approach = upright * (g.tcp_t_obj.inverse().rotation * Vector3::z());
                 approach.z < -0.9
             })

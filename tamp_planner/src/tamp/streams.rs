@@ -44,6 +44,14 @@ pub const MOTION_TIMEOUT_S: f64 = 0.25;
 /// Cosine below which a grasp's approach counts as top-down (approach z < −0.7: within
 /// about 45° of straight down).
 pub const TOP_DOWN_COS: f64 = -0.7;
+/// From the TCP back to link 7's origin along the approach, metres (0.1034 + 0.107).
+pub const TCP_TO_WRIST_M: f64 = 0.2104;
+/// Height of the shoulder (joint 2's axis) above the base, metres.
+pub const SHOULDER_Z_M: f64 = 0.333;
+/// Farthest the wrist (link 7's origin) gets from the shoulder, about (0.316 + 0.384 + 0.088
+/// with the 0.0825 offsets), metres: default entries whose wrist would be farther are tried
+/// last (the peg of Square Broad at the table's far edge; a tilted grasp reaches it).
+pub const WRIST_REACH_M: f64 = 0.78;
 /// Links that may touch a held object.
 pub const TOUCH_LINKS: [&str; 3] = [
     panda::HAND_LINK,
@@ -178,6 +186,8 @@ pub(crate) struct Streams<'a> {
     pub nominal: HashMap<String, Vec<Pose>>,
     /// The open hand's spheres in the TCP frame ([`super::grasps::open_hand_spheres_in_tcp`]).
     pub hand_in_tcp: Vec<hitl_core::geometry::Sphere>,
+    /// The order of each object's constraint entries (computed on first use).
+    entry_orders: HashMap<String, Vec<usize>>,
 }
 
 impl<'a> Streams<'a> {
@@ -210,6 +220,7 @@ impl<'a> Streams<'a> {
             placements: Vec::new(),
             nominal: HashMap::new(),
             hand_in_tcp: super::grasps::open_hand_spheres_in_tcp(&motion.panda, &motion.robot),
+            entry_orders: HashMap::new(),
         }
     }
 
@@ -362,8 +373,15 @@ impl<'a> Streams<'a> {
                 (Some(o), Some(pose)) => {
                     let c = grasp_candidates(o);
                     let mut perm = self.permutation(object, c.len());
-                    // Untilted grasps first (stable: the seeded order within each group).
-                    perm.sort_by_key(|&i| c[i].tilt_rad != 0.0);
+                    // Grasps whose open hand is clear of the other objects where this one is
+                    // now first, then untilted ones first (stable: the seeded order within
+                    // each group).
+                    perm.sort_by_key(|&i| {
+                        (
+                            self.blocked_at_observed(object, &c[i].tcp_t_obj),
+                            c[i].tilt_rad != 0.0,
+                        )
+                    });
                     let shapes = o.shapes_at(&self.scene.joints);
                     let hand = &self.hand_in_tcp;
                     perm.into_iter()
@@ -398,24 +416,82 @@ impl<'a> Streams<'a> {
     /// pre-attach × grasp pair, none learned) the entries whose TCP would be nearest the robot
     /// base come first (a reachability heuristic: with the handle turned away the arm must
     /// reach over the target), ties in the seeded order.
-    fn entry_index(&self, object: &str, n: usize, call_index: u32) -> Option<usize> {
+    fn entry_index(&mut self, object: &str, n: usize, call_index: u32) -> Option<usize> {
+        if let Some(order) = self.entry_orders.get(object) {
+            return order.get(call_index as usize).copied();
+        }
         let mut order = self.permutation(&format!("entries/{object}"), n);
         if self.constraints.is_default() {
             if let Some(ac) = self.constraints.for_object(object) {
                 if self.scene.poses.contains_key(&ac.target) {
+                    // Grasps that cannot be picked where the object is (the open hand meets a
+                    // neighbour) last.
                     let key = |i: usize| {
                         let e = &ac.entries[i];
                         let target = self
                             .target_pose(&ac.target, &e.pre_attach, &e.attach_grasp, 0)
                             .unwrap_or_else(Pose::identity);
                         let tcp = target * e.pre_attach * e.attach_grasp.inverse();
-                        (tcp.translation.vector.xy().norm() * 1e3).round() as i64
+                        // Straight grasps (the approach along an axis of the object) before
+                        // tilted ones, unless their wrist is out of reach.
+                        let approach = e.attach_grasp.inverse().rotation * Vector3::z();
+                        let tilted = approach.amax() < 1.0 - 1e-6;
+                        let wrist =
+                            tcp.translation.vector - tcp.rotation * Vector3::z() * TCP_TO_WRIST_M;
+                        let reach = (wrist - Vector3::new(0.0, 0.0, SHOULDER_Z_M)).norm();
+                        (
+                            self.blocked_at_observed(object, &e.attach_grasp),
+                            reach > WRIST_REACH_M,
+                            tilted,
+                            (tcp.translation.vector.xy().norm() * 1e3).round() as i64,
+                        )
                     };
-                    order.sort_by_key(|&i| key(i));
+                    order.sort_by_cached_key(|&i| key(i));
                 }
             }
         }
-        order.get(call_index as usize).copied()
+        let out = order.get(call_index as usize).copied();
+        self.entry_orders.insert(object.to_string(), order);
+        out
+    }
+
+    /// Whether the open hand, grasping `object` with `tcp_t_obj` where it is observed, meets
+    /// another object or the table (a neighbour too close on that side: that grasp cannot
+    /// pick it there).
+    fn blocked_at_observed(&self, object: &str, tcp_t_obj: &Pose) -> bool {
+        let Some(pose) = self.scene.poses.get(object) else {
+            return false;
+        };
+        let tcp = pose * tcp_t_obj.inverse();
+        let spheres: Vec<(nalgebra::Point3<f64>, f64)> = self
+            .hand_in_tcp
+            .iter()
+            .map(|s| (tcp * s.center, s.radius_m))
+            .collect();
+        let base_inv = self.task.robot_base.pose().inverse();
+        let table = (base_inv * self.task.table_pose(), self.task.table_shape());
+        let others = self
+            .task
+            .objects
+            .iter()
+            .filter(|o| o.name != object)
+            .filter_map(|o| self.scene.poses.get(&o.name).map(|p| (o, p)))
+            .flat_map(|(o, p)| {
+                o.shapes_at(&self.scene.joints)
+                    .into_iter()
+                    .map(move |(sp, sh)| (p * sp, sh))
+            })
+            .chain(std::iter::once(table));
+        for (sp, sh) in others {
+            let inv = sp.inverse();
+            if spheres
+                .iter()
+                .any(|(c, r)| sh.signed_distance(&(inv * c)) <= *r)
+            {
+                return true;
+            }
+        }
+        false
     }
 
     /// The pose of an attach target that pre-attach poses are relative to: where it is
@@ -546,6 +622,32 @@ impl<'a> Streams<'a> {
         accept_near: Option<&ArmConfig>,
         limit_margin_rad: f64,
     ) -> Option<ArmConfig> {
+        self.ik_accepting(
+            world,
+            finger_m,
+            tcp,
+            seed_q,
+            rng_seed,
+            accept_near,
+            limit_margin_rad,
+            |_| true,
+        )
+    }
+
+    /// [`Streams::ik`] with a further acceptance test on each solution the solver finds (a
+    /// rejected one makes it restart elsewhere).
+    #[allow(clippy::too_many_arguments)] // as `ik`, plus the test
+    fn ik_accepting(
+        &self,
+        world: &CollisionWorld,
+        finger_m: f64,
+        tcp: &Pose,
+        seed_q: &ArmConfig,
+        rng_seed: u64,
+        accept_near: Option<&ArmConfig>,
+        limit_margin_rad: f64,
+        mut accept: impl FnMut(&ArmConfig) -> bool,
+    ) -> Option<ArmConfig> {
         let mut checker = self.checker(world, finger_m);
         let mut solver = IkSolver::new(
             &self.motion.panda.arm,
@@ -563,6 +665,7 @@ impl<'a> Streams<'a> {
                     && self.motion.bounds.check(&q).is_ok()
                     && within_margin(&self.motion.bounds, &q, limit_margin_rad)
                     && checker.is_valid(&q)
+                    && accept(&q)
             })
             .ok()?;
         sol.q.try_into().ok()
@@ -578,7 +681,13 @@ impl<'a> Streams<'a> {
             self.world_with_object_at(o, &p.pose)?
         };
         let tcp = p.pose * g.tcp_t_obj.inverse();
-        let q = self.ik(
+        let pre_tcp = Translation3::new(0.0, 0.0, APPROACH_HEIGHT_M) * tcp;
+        // A grasp configuration is accepted only with its pre-grasp: in some IK branches the
+        // pre-grasp is more than MAX_APPROACH_RAD away or the approach leaves the Cartesian
+        // line, and the solver then restarts elsewhere (a retry of the stream would start
+        // from the same place and find the same branch again).
+        let mut pre = None;
+        let q = self.ik_accepting(
             &world,
             OPEN_FINGER_M,
             &tcp,
@@ -586,30 +695,40 @@ impl<'a> Streams<'a> {
             call.seed,
             None,
             0.0,
+            |q| {
+                pre = self.approach(&world, &tcp, &pre_tcp, q, call.seed ^ 1);
+                pre.is_some()
+            },
         )?;
-        let pre_tcp = Translation3::new(0.0, 0.0, APPROACH_HEIGHT_M) * tcp;
-        let pre = self.ik(
-            &world,
-            OPEN_FINGER_M,
-            &pre_tcp,
-            &q,
-            call.seed ^ 1,
-            Some(&q),
-            0.0,
-        )?;
-        // The straight joint-space approach: collision-free with open fingers, and close to
-        // the Cartesian line.
-        let mut checker = self.checker(&world, OPEN_FINGER_M);
-        if !segment_valid(&mut checker, &pre, &q, RECHECK_RESOLUTION_RAD, false) {
+        Some(vec![Value::Conf(Arc::new(ConfValue {
+            q,
+            pre: Some(pre?),
+        }))])
+    }
+
+    /// The pre-grasp of grasp configuration `q` (TCP at `tcp`): IK of `pre_tcp` near `q`, the
+    /// straight joint-space approach collision-free with open fingers and close to the
+    /// Cartesian line.
+    fn approach(
+        &self,
+        world: &CollisionWorld,
+        tcp: &Pose,
+        pre_tcp: &Pose,
+        q: &ArmConfig,
+        rng_seed: u64,
+    ) -> Option<ArmConfig> {
+        let pre = self.ik(world, OPEN_FINGER_M, pre_tcp, q, rng_seed, Some(q), 0.0)?;
+        let mut checker = self.checker(world, OPEN_FINGER_M);
+        if !segment_valid(&mut checker, &pre, q, RECHECK_RESOLUTION_RAD, false) {
             return None;
         }
-        let mid = crate::motion::space::interpolate(&pre, &q, 0.5);
+        let mid = crate::motion::space::interpolate(&pre, q, 0.5);
         let fk = self.motion.panda.arm.forward(&mid).ok()?;
         let want = (tcp.translation.vector + pre_tcp.translation.vector) * 0.5;
         if (fk.translation.vector - want).norm() > MAX_APPROACH_DEVIATION_M {
             return None;
         }
-        Some(vec![Value::Conf(Arc::new(ConfValue { q, pre: Some(pre) }))])
+        Some(pre)
     }
 
     fn pre_attach_kinematics(&mut self, call: &StreamCall<'_, Value>) -> Option<Vec<Value>> {
