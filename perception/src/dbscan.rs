@@ -27,7 +27,7 @@ impl Default for DbscanParams {
             eps_m: 0.008,
             min_points: 4,
             min_cluster_size: 20,
-            max_chromaticity_distance: Some(0.12),
+            max_chromaticity_distance: Some(0.08),
         }
     }
 }

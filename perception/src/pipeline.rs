@@ -16,7 +16,7 @@ use crate::dbscan::{dbscan, DbscanParams};
 use crate::model::ObjectModel;
 use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
 use crate::pose::{coarse_fit, refine_pose, CoarseFit, PoseEstimate, PoseParams, PreparedModel};
-use crate::voxel::voxel_downsample;
+use crate::voxel::{voxel_downsample, voxel_downsample_by_color};
 use crate::workspace::{crop_pointcloud2_to_world, crop_to_world, Workspace};
 use crate::{Cloud, PerceptionError};
 
@@ -50,6 +50,10 @@ pub struct PipelineParams {
     pub object_min_height_m: f64,
     /// Voxel edge for the object points, metres.
     pub voxel_size_m: f64,
+    /// Points of different rg chromaticity (bins of this step) keep separate voxels
+    /// ([`crate::voxel::voxel_downsample_by_color`]), so touching objects of different
+    /// colours are not bridged by voxels of averaged colour; `None`: a plain voxel grid.
+    pub voxel_chromaticity_bin: Option<f64>,
     /// Clustering.
     pub dbscan: DbscanParams,
     /// Largest rg-chromaticity distance between a cluster and a model colour.
@@ -84,6 +88,7 @@ impl Default for PipelineParams {
             plane_max_height_error_m: 0.03,
             object_min_height_m: 0.005,
             voxel_size_m: 0.004,
+            voxel_chromaticity_bin: Some(0.06),
             dbscan: DbscanParams::default(),
             color_gate: 0.08,
             max_extent_ratio: 1.5,
@@ -404,7 +409,10 @@ impl Pipeline {
         tm.set(|s| &mut s.segment_ms, t.elapsed());
 
         let t = Stamp::now();
-        let objects_cloud = voxel_downsample(&above, p.voxel_size_m)?;
+        let objects_cloud = match p.voxel_chromaticity_bin {
+            Some(bin) => voxel_downsample_by_color(&above, p.voxel_size_m, bin)?,
+            None => voxel_downsample(&above, p.voxel_size_m)?,
+        };
         tm.set(|s| &mut s.voxel_ms, t.elapsed());
 
         let t = Stamp::now();

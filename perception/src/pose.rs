@@ -25,7 +25,7 @@ pub struct PreparedModel {
     /// The coarse ICP's target: for a model of more than [`COARSE_TARGET_MIN_POINTS`] points,
     /// one point per [`COARSE_TARGET_SPACING_M`] cell and normal octant (opposite faces of a
     /// thin part both stay); otherwise `None` (the coarse ICP uses `target`). A coarse
-    /// correspondence search 1–3 cm off a dense model visits many points; a quarter of them
+    /// correspondence search 1–3 cm off a dense model visits many points; a few of them
     /// gives the same alignment (the point-to-plane step uses the target's tangent planes),
     /// and the hypotheses are still scored against the full model.
     pub coarse_target: Option<IcpTarget>,
@@ -43,8 +43,9 @@ pub struct PreparedModel {
 /// ([`PreparedModel::coarse_target`]): the coffee machine (about 19 000 points at 2.5 mm) does,
 /// the nut, pegs, cubes and pod (under 4 000) do not.
 pub const COARSE_TARGET_MIN_POINTS: usize = 4000;
-/// Cell edge of the thinned coarse target, metres (twice the task models' 2.5 mm spacing).
-pub const COARSE_TARGET_SPACING_M: f64 = 0.005;
+/// Cell edge of the thinned coarse target, metres (nearly three times the task models' 2.5 mm
+/// spacing: a flat face keeps about one point in eight).
+pub const COARSE_TARGET_SPACING_M: f64 = 0.007;
 
 /// One point per `spacing_m` cell and normal octant.
 fn thinned(points: &[[f32; 3]], normals: &[[f32; 3]], spacing_m: f64) -> IcpTarget {
@@ -649,6 +650,33 @@ mod tests {
             assert!(dt < 0.002 && dr < 0.03, "yaw {yaw}: {dt} m, {dr} rad");
             assert!(est.fitness > 0.95 && est.coverage > 0.6, "{est:?}");
         }
+    }
+
+    #[test]
+    fn large_models_get_a_thinned_coarse_target_with_both_faces_of_thin_parts() {
+        // A 10 x 10 cm plate 3 mm thick sampled at 1 mm: both big faces share every 7 mm cell.
+        let mut plate = ObjectModel::cuboid("plate", [0.05, 0.05, 0.0015], [0; 3], 0.001);
+        assert!(plate.points.len() > COARSE_TARGET_MIN_POINTS);
+        // Faces at z = 2 and 5 mm: in the same 7 mm cells.
+        for p in &mut plate.points {
+            p[2] += 0.0035;
+        }
+        let prepared = PreparedModel::new(plate.clone());
+        let coarse = prepared.coarse_target.as_ref().expect("a thinned target");
+        assert!(
+            coarse.points.len() * 10 < plate.points.len(),
+            "{}",
+            coarse.points.len()
+        );
+        let up = coarse.normals.iter().filter(|n| n[2] > 0.9).count();
+        let down = coarse.normals.iter().filter(|n| n[2] < -0.9).count();
+        // Each face keeps about one point per cell (15 x 15 cells): without the octant in the
+        // key the faces would share those cells.
+        assert!(up >= 200 && down >= 200, "{up} {down}");
+        // A small model keeps its full target for the coarse stage.
+        let cube = ObjectModel::cuboid("cube", [0.02; 3], [0; 3], 0.0025);
+        assert!(cube.points.len() <= COARSE_TARGET_MIN_POINTS);
+        assert!(PreparedModel::new(cube).coarse_target.is_none());
     }
 
     #[test]

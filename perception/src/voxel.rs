@@ -11,6 +11,50 @@ use crate::{Cloud, PerceptionError};
 /// # Errors
 /// [`PerceptionError::InvalidParameter`] for a non-positive or non-finite voxel size.
 pub fn voxel_downsample(cloud: &Cloud, voxel_size_m: f64) -> Result<Cloud, PerceptionError> {
+    downsample(cloud, voxel_size_m, None)
+}
+
+/// As [`voxel_downsample`], but points of different colours do not share a voxel: the voxel
+/// key is the cell and the rg-chromaticity bin (bins of `chromaticity_bin` on r and g; dark
+/// points, whose chromaticity is noise, form a bin of their own). Where two objects of
+/// different colours touch, a plain voxel grid averages their colours in the voxels on the
+/// contact, and those voxels of intermediate colour bridge the objects in a colour-aware
+/// DBSCAN; here every voxel keeps one object's colour. An object whose colour lies on a bin
+/// edge gets two voxels in some cells (DBSCAN joins them again).
+///
+/// # Errors
+/// [`PerceptionError::InvalidParameter`] for a non-finite voxel size or one ≤ 0, and a bin
+/// that is not finite or is below 1/30 (at most 30 bins per channel).
+pub fn voxel_downsample_by_color(
+    cloud: &Cloud,
+    voxel_size_m: f64,
+    chromaticity_bin: f64,
+) -> Result<Cloud, PerceptionError> {
+    if !(chromaticity_bin.is_finite() && chromaticity_bin >= 1.0 / 30.0) {
+        return Err(PerceptionError::InvalidParameter {
+            name: "chromaticity_bin",
+            reason: format!("must be a chromaticity step of at least 1/30, got {chromaticity_bin}"),
+        });
+    }
+    downsample(cloud, voxel_size_m, Some(chromaticity_bin))
+}
+
+/// A voxel and colour-bin key: 18 bits per cell index (±131 072 cells, ±524 m at 4 mm, wrapping
+/// beyond), 10 bits of colour bin.
+fn cell_bin_key(ix: i32, iy: i32, iz: i32, bin: u64) -> u64 {
+    const OFF: i64 = 1 << 17;
+    const MASK: u64 = (1 << 18) - 1;
+    (((i64::from(ix) + OFF) as u64 & MASK) << 46)
+        | (((i64::from(iy) + OFF) as u64 & MASK) << 28)
+        | (((i64::from(iz) + OFF) as u64 & MASK) << 10)
+        | (bin & 1023)
+}
+
+fn downsample(
+    cloud: &Cloud,
+    voxel_size_m: f64,
+    chromaticity_bin: Option<f64>,
+) -> Result<Cloud, PerceptionError> {
     if !(voxel_size_m.is_finite() && voxel_size_m > 0.0) {
         return Err(PerceptionError::InvalidParameter {
             name: "voxel_size_m",
@@ -18,6 +62,20 @@ pub fn voxel_downsample(cloud: &Cloud, voxel_size_m: f64) -> Result<Cloud, Perce
         });
     }
     let inv = (1.0 / voxel_size_m) as f32;
+    // Colour bins (0 without binning): r and g bins of `step` (at most 31 each), dark points
+    // apart; an id below 2 + 31 · 32 + 31 < 1024, 10 bits.
+    let bin_of = |i: usize| -> u64 {
+        let Some(step) = chromaticity_bin.filter(|_| cloud.has_color) else {
+            return 0;
+        };
+        match crate::color::chromaticity(cloud.color(i)) {
+            None => 1,
+            Some([r, g]) => {
+                let q = |v: f32| (f64::from(v) / step).floor().clamp(0.0, 31.0) as u64;
+                2 + q(r) * 32 + q(g)
+            }
+        }
+    };
     let mut map: IntMap<u64, u32> = IntMap::default();
     map.reserve(cloud.len() / 4);
     // Per voxel: sum x, y, z (f64 keeps the centroid exact for big voxels), sum r, g, b, count.
@@ -27,11 +85,16 @@ pub fn voxel_downsample(cloud: &Cloud, voxel_size_m: f64) -> Result<Cloud, Perce
             continue;
         }
         let p = cloud.point(i);
-        let key = cell_key(
+        let (ix, iy, iz) = (
             (p[0] * inv).floor() as i32,
             (p[1] * inv).floor() as i32,
             (p[2] * inv).floor() as i32,
         );
+        let key = if chromaticity_bin.is_some() {
+            cell_bin_key(ix, iy, iz, bin_of(i))
+        } else {
+            cell_key(ix, iy, iz)
+        };
         let slot = *map.entry(key).or_insert_with(|| {
             sums.push(([0.0; 3], [0; 3], 0));
             (sums.len() - 1) as u32
@@ -86,6 +149,23 @@ mod tests {
         c.push([-0.001, 0.0, 0.0], [0; 3]);
         c.push([0.001, 0.0, 0.0], [0; 3]);
         assert_eq!(voxel_downsample(&c, 0.01).unwrap().len(), 2);
+    }
+
+    #[test]
+    fn colours_do_not_share_a_voxel_when_binned() {
+        let mut c = Cloud::with_capacity(3);
+        c.has_color = true;
+        c.push([0.001, 0.001, 0.001], [200, 40, 40]);
+        c.push([0.002, 0.001, 0.001], [40, 40, 200]);
+        c.push([0.003, 0.001, 0.001], [190, 38, 40]);
+        assert_eq!(voxel_downsample(&c, 0.01).unwrap().len(), 1);
+        let d = voxel_downsample_by_color(&c, 0.01, 0.06).unwrap();
+        assert_eq!(d.len(), 2);
+        // The two reds averaged, the blue alone.
+        assert_eq!(d.color(0), [195, 39, 40]);
+        assert_eq!(d.color(1), [40, 40, 200]);
+        assert!(voxel_downsample_by_color(&c, 0.01, 0.0).is_err());
+        assert!(voxel_downsample_by_color(&c, 0.01, 0.01).is_err());
     }
 
     #[test]
