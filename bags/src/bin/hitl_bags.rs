@@ -58,8 +58,9 @@ enum Cmd {
         #[arg(short, long)]
         output: PathBuf,
         /// Clearance at the pre-contact state: the smallest distance between the two objects'
-        /// shapes, m.
-        #[arg(long, default_value_t = 0.05)]
+        /// shapes, m. Default 0.01: the planner's own default hand-off is already at 5 cm
+        /// clearance, so only a smaller δ can learn a pose nearer the contact (bags/README.md).
+        #[arg(long, default_value_t = 0.01)]
         delta_m: f64,
     },
     /// Export the human segments as training data: robomimic's arrays (as
