@@ -52,6 +52,41 @@ pub const SHOULDER_Z_M: f64 = 0.333;
 /// with the 0.0825 offsets), metres: default entries whose wrist would be farther are tried
 /// last (the peg of Square Broad at the table's far edge; a tilted grasp reaches it).
 pub const WRIST_REACH_M: f64 = 0.78;
+/// Bin of the distance from the robot base by which default entries are ordered, metres.
+pub const NEAR_BIN_M: f64 = 0.05;
+
+/// The volume-weighted centroid of `shapes` (solid parts, uniform density), object frame.
+fn centroid(shapes: &[(Pose, hitl_core::geometry::Shape)]) -> Vector3<f64> {
+    use hitl_core::geometry::Shape;
+    let (mut sum, mut vol) = (Vector3::zeros(), 0.0);
+    for (p, sh) in shapes {
+        let v = match *sh {
+            Shape::Cuboid { half_extents_m: h } => 8.0 * h.x * h.y * h.z,
+            Shape::Cylinder {
+                radius_m,
+                half_length_m,
+            } => std::f64::consts::PI * radius_m * radius_m * 2.0 * half_length_m,
+            Shape::Capsule {
+                radius_m,
+                half_length_m,
+            } => {
+                std::f64::consts::PI
+                    * radius_m
+                    * radius_m
+                    * (2.0 * half_length_m + 4.0 / 3.0 * radius_m)
+            }
+            Shape::Sphere { radius_m } => 4.0 / 3.0 * std::f64::consts::PI * radius_m.powi(3),
+        };
+        sum += p.translation.vector * v;
+        vol += v;
+    }
+    if vol > 0.0 {
+        sum / vol
+    } else {
+        Vector3::zeros()
+    }
+}
+
 /// Links that may touch a held object.
 pub const TOUCH_LINKS: [&str; 3] = [
     panda::HAND_LINK,
@@ -424,6 +459,9 @@ impl<'a> Streams<'a> {
         if self.constraints.is_default() {
             if let Some(ac) = self.constraints.for_object(object) {
                 if self.scene.poses.contains_key(&ac.target) {
+                    let centroid = self.task.object(object).map_or_else(Vector3::zeros, |o| {
+                        centroid(&o.shapes_at(&self.scene.joints))
+                    });
                     // Grasps that cannot be picked where the object is (the open hand meets a
                     // neighbour) last.
                     let key = |i: usize| {
@@ -439,11 +477,15 @@ impl<'a> Streams<'a> {
                         let wrist =
                             tcp.translation.vector - tcp.rotation * Vector3::z() * TCP_TO_WRIST_M;
                         let reach = (wrist - Vector3::new(0.0, 0.0, SHOULDER_Z_M)).norm();
+                        // Then nearest the robot base (5 cm bins: which side of the target),
+                        // then the grasp nearest the object's centroid.
+                        let off = (e.attach_grasp.inverse().translation.vector - centroid).norm();
                         (
                             self.blocked_at_observed(object, &e.attach_grasp),
                             reach > WRIST_REACH_M,
                             tilted,
-                            (tcp.translation.vector.xy().norm() * 1e3).round() as i64,
+                            (tcp.translation.vector.xy().norm() / NEAR_BIN_M).floor() as i64,
+                            (off * 1e4).round() as i64,
                         )
                     };
                     order.sort_by_cached_key(|&i| key(i));
