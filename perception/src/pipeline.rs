@@ -52,7 +52,10 @@ pub struct PipelineParams {
     pub voxel_size_m: f64,
     /// Points of different rg chromaticity (bins of this step) keep separate voxels
     /// ([`crate::voxel::voxel_downsample_by_color`]), so touching objects of different
-    /// colours are not bridged by voxels of averaged colour; `None`: a plain voxel grid.
+    /// colours are not bridged by voxels of averaged colour; `None` (default): a plain voxel
+    /// grid. Off by default: on the simulator's flat colours no voxel straddles two objects,
+    /// and on noisy colours (the synthetic scenes) objects spread over several bins, which
+    /// costs DBSCAN time (synthetic Coffee: 3.0 → 4.6 ms) for no accuracy gained.
     pub voxel_chromaticity_bin: Option<f64>,
     /// Clustering.
     pub dbscan: DbscanParams,
@@ -88,7 +91,7 @@ impl Default for PipelineParams {
             plane_max_height_error_m: 0.03,
             object_min_height_m: 0.005,
             voxel_size_m: 0.004,
-            voxel_chromaticity_bin: Some(0.06),
+            voxel_chromaticity_bin: None,
             dbscan: DbscanParams::default(),
             color_gate: 0.08,
             max_extent_ratio: 1.5,
