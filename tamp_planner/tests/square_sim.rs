@@ -26,6 +26,7 @@ fn observe(sim: &Simulator) -> Observation {
             .map(|o| (o.name, o.pose_in_base))
             .collect(),
         held: None,
+        joints: Default::default(),
         attached: Vec::new(),
     }
 }

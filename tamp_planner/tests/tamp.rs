@@ -164,6 +164,39 @@ fn three_piece_assembly_plans_both_insertions() {
 }
 
 #[test]
+fn an_observed_lid_angle_is_the_scenes_and_bad_joints_are_rejected() {
+    let planner = TampPlanner::new(None).unwrap();
+    let t = planner.task("coffee").unwrap();
+    let mut obs = initial(&planner, "coffee", 0);
+    assert_eq!(obs.joints.len(), 1, "the initial state carries the lid");
+    obs.joints.insert("lid_hinge".into(), 1.2);
+    let scene = planner.scene(&t, &obs).unwrap();
+    assert_eq!(scene.joints["lid_hinge"], 1.2);
+    let p = plan(&planner, "coffee", &obs, 0);
+    assert_eq!(p.status, PlanStatus::Solved, "{}", p.message);
+    validate_plan(&planner, &t, &obs, &p).unwrap();
+    let opts = PlanOptions::default();
+    let mut bad = obs.clone();
+    bad.joints.insert("lid_hinge".into(), 3.0);
+    let e = planner.plan("coffee", &bad, &opts).unwrap_err().to_string();
+    assert!(
+        e.contains("joint lid_hinge = 3 is outside its limits"),
+        "{e}"
+    );
+    let mut bad = obs.clone();
+    bad.joints.insert("door".into(), 0.0);
+    let e = planner.plan("coffee", &bad, &opts).unwrap_err().to_string();
+    assert!(
+        e.contains("no articulated joint \"door\" (joints: lid_hinge)"),
+        "{e}"
+    );
+    let mut bad = initial(&planner, "square", 0);
+    bad.joints.insert("lid_hinge".into(), 0.0);
+    let e = planner.plan("square", &bad, &opts).unwrap_err().to_string();
+    assert!(e.contains("(joints: none)"), "{e}");
+}
+
+#[test]
 fn coffee_and_square_broad_plans_are_valid() {
     solved_and_valid("coffee", 1);
     solved_and_valid("square_broad", 1);

@@ -75,6 +75,9 @@ pub struct Observation {
     pub held: Option<HeldObject>,
     /// `Attached(object, target)` literals that hold now.
     pub attached: Vec<(String, String)>,
+    /// Observed positions of the task's articulated joints (the Coffee lid's `lid_hinge`),
+    /// rad; a joint not given is taken at its initial position.
+    pub joints: BTreeMap<String, f64>,
 }
 
 impl Observation {
@@ -93,6 +96,7 @@ impl Observation {
                 .collect(),
             held: None,
             attached: Vec::new(),
+            joints: state.joints.clone(),
         }
     }
 }
@@ -219,6 +223,16 @@ pub enum RequestError {
         /// Requested name.
         object: String,
         /// The task's objects.
+        known: String,
+    },
+    /// A joint position for a joint the task does not have.
+    #[error("task {task:?} has no articulated joint {joint:?} (joints: {known})")]
+    UnknownJoint {
+        /// The task.
+        task: String,
+        /// The joint named.
+        joint: String,
+        /// The task's joints.
         known: String,
     },
     /// An object whose pose is needed is missing.
@@ -533,6 +547,40 @@ impl TampPlanner {
             joints: task.initial_joint_positions(),
             ..WorldState::default()
         };
+        for (name, &v) in &obs.joints {
+            let Some(j) = task
+                .objects
+                .iter()
+                .flat_map(|o| o.joints.iter())
+                .find(|j| j.name == *name)
+            else {
+                let known: Vec<String> = state.joints.keys().cloned().collect();
+                return Err(RequestError::UnknownJoint {
+                    task: task.name.clone(),
+                    joint: name.clone(),
+                    known: if known.is_empty() {
+                        "none".into()
+                    } else {
+                        known.join(", ")
+                    },
+                });
+            };
+            if !v.is_finite() {
+                return Err(RequestError::NonFinite {
+                    what: format!("joint {name}"),
+                });
+            }
+            let [lo, hi] = j.range_rad;
+            if v < lo - LIMIT_TOLERANCE || v > hi + LIMIT_TOLERANCE {
+                return Err(RequestError::OutOfLimits {
+                    what: format!("joint {name}"),
+                    value: v,
+                    lower: lo,
+                    upper: hi,
+                });
+            }
+            state.joints.insert(name.clone(), v.clamp(lo, hi));
+        }
         for o in &task.objects {
             let pose = if held.is_some_and(|h| h.object == o.name) {
                 tcp0 * held.expect("checked").grasp

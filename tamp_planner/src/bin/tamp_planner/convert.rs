@@ -93,6 +93,20 @@ pub fn request(
     } else {
         budget.min(o.max_time_budget_s)
     };
+    // Positions of other joints in `robot` (not the Panda's): the task's articulated joints,
+    // e.g. the Coffee lid's `lid_hinge` (the planner rejects names the task does not have).
+    let mut joints = std::collections::BTreeMap::new();
+    for (i, n) in req.robot.name.iter().enumerate() {
+        if ARM_JOINTS.contains(&n.as_str()) || n.starts_with("panda_finger_joint") {
+            continue;
+        }
+        let v = *req
+            .robot
+            .position
+            .get(i)
+            .ok_or_else(|| format!("robot: {n} has no position"))?;
+        joints.insert(n.clone(), v);
+    }
     Ok((
         Observation {
             arm_q,
@@ -100,6 +114,7 @@ pub fn request(
             objects,
             held,
             attached,
+            joints,
         },
         PlanOptions {
             time_budget_s,
