@@ -253,6 +253,12 @@ fn coffee_and_stack_three_plans_carry_the_object_to_its_pre_attach_pose_on_the_s
 }
 
 #[test]
+fn three_piece_and_tool_hang_plans_carry_the_object_to_its_pre_attach_pose_on_the_simulator() {
+    held_at_pre_attach("three_piece_assembly", 1);
+    held_at_pre_attach("tool_hang", 1);
+}
+
+#[test]
 fn square_plan_executes_on_the_simulator_seed_0() {
     run_square(0);
 }

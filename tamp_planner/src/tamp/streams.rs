@@ -52,8 +52,9 @@ pub const SHOULDER_Z_M: f64 = 0.333;
 /// with the 0.0825 offsets), metres: default entries whose wrist would be farther are tried
 /// last (the peg of Square Broad at the table's far edge; a tilted grasp reaches it).
 pub const WRIST_REACH_M: f64 = 0.78;
-/// Bin of the distance from the robot base by which default entries are ordered, metres.
-pub const NEAR_BIN_M: f64 = 0.05;
+/// Bin of the grasp's distance from the object's centroid by which default entries are
+/// ordered, metres (grasps within one bin are ordered by the hand-off's reach).
+pub const CENTROID_BIN_M: f64 = 0.01;
 
 /// The volume-weighted centroid of `shapes` (solid parts, uniform density), object frame.
 fn centroid(shapes: &[(Pose, hitl_core::geometry::Shape)]) -> Vector3<f64> {
@@ -477,15 +478,15 @@ impl<'a> Streams<'a> {
                         let wrist =
                             tcp.translation.vector - tcp.rotation * Vector3::z() * TCP_TO_WRIST_M;
                         let reach = (wrist - Vector3::new(0.0, 0.0, SHOULDER_Z_M)).norm();
-                        // Then nearest the robot base (5 cm bins: which side of the target),
-                        // then the grasp nearest the object's centroid.
+                        // Then the grasp nearest the object's centroid (1 cm bins), then the
+                        // hand-off nearest the robot base.
                         let off = (e.attach_grasp.inverse().translation.vector - centroid).norm();
                         (
                             self.blocked_at_observed(object, &e.attach_grasp),
                             reach > WRIST_REACH_M,
                             tilted,
-                            (tcp.translation.vector.xy().norm() / NEAR_BIN_M).floor() as i64,
-                            (off * 1e4).round() as i64,
+                            (off / CENTROID_BIN_M).floor() as i64,
+                            (tcp.translation.vector.xy().norm() * 1e3).round() as i64,
                         )
                     };
                     order.sort_by_cached_key(|&i| key(i));
