@@ -197,6 +197,25 @@ fn an_observed_lid_angle_is_the_scenes_and_bad_joints_are_rejected() {
 }
 
 #[test]
+fn stack_three_plans_cube_c_past_cube_a_which_the_first_attach_moves() {
+    // Seed 47: cube C starts 2 cm from cube A, every grasp of C at its start meets A's open
+    // finger clearance; A is on B by the time C is picked, so the provisional pick of C
+    // leaves A out (and only there: validation replays the part before the human action).
+    let p = solved_and_valid("stack_three", 47);
+    let first_human = p.steps.iter().position(|s| s.is_human).unwrap();
+    let pick_c = p
+        .steps
+        .iter()
+        .position(|s| s.name == "pick" && s.args[0] == "cube_c")
+        .unwrap();
+    assert!(
+        pick_c > first_human,
+        "{:?}",
+        p.steps.iter().map(|s| &s.name).collect::<Vec<_>>()
+    );
+}
+
+#[test]
 fn coffee_and_square_broad_plans_are_valid() {
     solved_and_valid("coffee", 1);
     solved_and_valid("square_broad", 1);

@@ -750,6 +750,16 @@ impl TampPlanner {
         // Targets that a human action of this plan attaches first (the Tool Hang frame, piece
         // 1): later pre-attach poses relative to them use their nominal attached poses.
         for (o, t) in task.attachments() {
+            let pending = |a: &str, b: &str| !obs.attached.iter().any(|(x, y)| x == a && y == b);
+            // `t` is attached by a human action before `o` can be.
+            if pending(&o, &t)
+                && task
+                    .attachments()
+                    .iter()
+                    .any(|(a, b)| *a == t && pending(a, b))
+            {
+                ev.moved_first.entry(o.clone()).or_default().push(t.clone());
+            }
             if obs.attached.iter().any(|(a, b)| *a == o && *b == t)
                 || !task.attachments().iter().any(|(_, tt)| *tt == o)
             {
@@ -765,6 +775,7 @@ impl TampPlanner {
             Value::Conf(std::sync::Arc::new(ConfValue {
                 q: scene.q0,
                 pre: None,
+                assumes_gone: Vec::new(),
             })),
         );
         for o in &task.objects {

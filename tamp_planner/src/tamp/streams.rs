@@ -132,6 +132,10 @@ pub struct ConfValue {
     /// The pre-grasp configuration ([`APPROACH_HEIGHT_M`] above), approached in a straight
     /// joint-space line.
     pub pre: Option<ArmConfig>,
+    /// Objects this grasp configuration assumes moved away (attach targets that a human action
+    /// moves first, [`Streams::moved_first`]): only reachable after that action (the motion
+    /// into it, checked against the whole scene, fails before it).
+    pub assumes_gone: Vec<String>,
 }
 
 /// How a trajectory segment is checked.
@@ -154,6 +158,9 @@ pub struct Segment {
     pub path: Vec<ArmConfig>,
     /// How it was checked.
     pub kind: SegmentKind,
+    /// Objects left out of the scene it was checked in (from a configuration that assumes
+    /// them moved away, [`ConfValue::assumes_gone`]).
+    pub assumes_gone: Vec<String>,
 }
 
 /// A trajectory: its segments, and what is held.
@@ -222,6 +229,9 @@ pub(crate) struct Streams<'a> {
     pub nominal: HashMap<String, Vec<Pose>>,
     /// The open hand's spheres in the TCP frame ([`super::grasps::open_hand_spheres_in_tcp`]).
     pub hand_in_tcp: Vec<hitl_core::geometry::Sphere>,
+    /// Per object, the attach targets that a human action moves before the object's own
+    /// attach (the target of `Attached(o, t)` when `t` is itself attached first).
+    pub moved_first: HashMap<String, Vec<String>>,
     /// The order of each object's constraint entries (computed on first use).
     entry_orders: HashMap<String, Vec<usize>>,
 }
@@ -257,6 +267,7 @@ impl<'a> Streams<'a> {
             nominal: HashMap::new(),
             hand_in_tcp: super::grasps::open_hand_spheres_in_tcp(&motion.panda, &motion.robot),
             entry_orders: HashMap::new(),
+            moved_first: HashMap::new(),
         }
     }
 
@@ -725,27 +736,56 @@ impl<'a> Streams<'a> {
         };
         let tcp = p.pose * g.tcp_t_obj.inverse();
         let pre_tcp = Translation3::new(0.0, 0.0, APPROACH_HEIGHT_M) * tcp;
+        if let Some(v) = self.grasp_conf(&world, &tcp, &pre_tcp, call.seed, Vec::new()) {
+            return Some(v);
+        }
+        // Where the object is now, a target that a human action moves before this object's
+        // own attach (Stack Three's cube A, next to cube C) may be in the way. A pick after
+        // that attach is planned from a deferred configuration (provisional, replanned), so
+        // it may assume the target gone; before it, the free motion into this configuration
+        // ends with the approach checked against the whole scene and fails there.
+        if !p.observed {
+            return None;
+        }
+        let moved: Vec<String> = self.moved_first.get(o).cloned().unwrap_or_default();
+        if moved.is_empty() {
+            return None;
+        }
+        let w = world_minus(&world, &moved)?;
+        self.grasp_conf(&w, &tcp, &pre_tcp, call.seed, moved)
+    }
+
+    /// A grasp configuration at `tcp` with its pre-grasp at `pre_tcp`, in `world`.
+    fn grasp_conf(
+        &self,
+        world: &CollisionWorld,
+        tcp: &Pose,
+        pre_tcp: &Pose,
+        seed: u64,
+        assumes_gone: Vec<String>,
+    ) -> Option<Vec<Value>> {
         // A grasp configuration is accepted only with its pre-grasp: in some IK branches the
         // pre-grasp is more than MAX_APPROACH_RAD away or the approach leaves the Cartesian
         // line, and the solver then restarts elsewhere (a retry of the stream would start
         // from the same place and find the same branch again).
         let mut pre = None;
         let q = self.ik_accepting(
-            &world,
+            world,
             OPEN_FINGER_M,
-            &tcp,
+            tcp,
             &self.scene.q0,
-            call.seed,
+            seed,
             None,
             0.0,
             |q| {
-                pre = self.approach(&world, &tcp, &pre_tcp, q, call.seed ^ 1);
+                pre = self.approach(world, tcp, pre_tcp, q, seed ^ 1);
                 pre.is_some()
             },
         )?;
         Some(vec![Value::Conf(Arc::new(ConfValue {
             q,
             pre: Some(pre?),
+            assumes_gone,
         }))])
     }
 
@@ -799,7 +839,11 @@ impl<'a> Streams<'a> {
             None,
             HANDOFF_LIMIT_MARGIN_RAD,
         )?;
-        Some(vec![Value::Conf(Arc::new(ConfValue { q, pre: None }))])
+        Some(vec![Value::Conf(Arc::new(ConfValue {
+            q,
+            pre: None,
+            assumes_gone: Vec::new(),
+        }))])
     }
 
     fn rrt(
@@ -851,6 +895,7 @@ impl<'a> Streams<'a> {
             segments.push(Segment {
                 path: vec![q1.q, pre],
                 kind: SegmentKind::Free,
+                assumes_gone: Vec::new(),
             });
         }
         let path = if self.placements.is_empty() {
@@ -862,11 +907,13 @@ impl<'a> Streams<'a> {
         segments.push(Segment {
             path,
             kind: SegmentKind::Free,
+            assumes_gone: Vec::new(),
         });
         if let Some(pre) = q2.pre {
             segments.push(Segment {
                 path: vec![pre, q2.q],
                 kind: SegmentKind::Free,
+                assumes_gone: Vec::new(),
             });
         }
         Some(vec![Value::Traj(Arc::new(TrajValue {
@@ -885,35 +932,49 @@ impl<'a> Streams<'a> {
         let start = q1.pre.unwrap_or(q1.q);
         let goal = q2.pre.unwrap_or(q2.q);
         let mut segments = Vec::new();
-        let mut lift_checker = self.checker(&without, g.finger_m);
+        // From a pick that assumes objects moved away, the lift and the carry leave them out.
+        let gone = q1.assumes_gone.clone();
+        let (held_from, without_from) = if gone.is_empty() {
+            (held.clone(), without.clone())
+        } else {
+            (
+                Arc::new(world_minus(&held, &gone)?),
+                Arc::new(world_minus(&without, &gone)?),
+            )
+        };
         if let Some(pre) = q1.pre {
+            let mut lift_checker = self.checker(&without_from, g.finger_m);
             if !segment_valid(&mut lift_checker, &q1.q, &pre, RECHECK_RESOLUTION_RAD, true) {
                 return None;
             }
             segments.push(Segment {
                 path: vec![q1.q, pre],
                 kind: SegmentKind::Lift,
+                assumes_gone: gone.clone(),
             });
         }
         if let Some(pre) = q2.pre {
+            let mut lift_checker = self.checker(&without, g.finger_m);
             if !segment_valid(&mut lift_checker, &pre, &q2.q, RECHECK_RESOLUTION_RAD, true) {
                 return None;
             }
         }
         let path = if self.placements.is_empty() {
-            self.rrt(&held, g.finger_m, &start, &goal, call.seed)?
+            self.rrt(&held_from, g.finger_m, &start, &goal, call.seed)?
         } else {
-            let w = self.with_placements(&held, Some(&o))?;
+            let w = self.with_placements(&held_from, Some(&o))?;
             self.rrt(&w, g.finger_m, &start, &goal, call.seed)?
         };
         segments.push(Segment {
             path,
             kind: SegmentKind::Holding,
+            assumes_gone: gone,
         });
         if let Some(pre) = q2.pre {
             segments.push(Segment {
                 path: vec![pre, q2.q],
                 kind: SegmentKind::Lift,
+                assumes_gone: Vec::new(),
             });
         }
         Some(vec![Value::Traj(Arc::new(TrajValue {
@@ -931,11 +992,17 @@ impl<'a> Streams<'a> {
             let ok = match (&s.kind, &t.held) {
                 (SegmentKind::Free, _) => path_ok(&mut self.checker(&free, OPEN_FINGER_M), &s.path),
                 (SegmentKind::Holding, Some(g)) => {
-                    let w = self.held_world(g)?;
+                    let mut w = self.held_world(g)?;
+                    if !s.assumes_gone.is_empty() {
+                        w = Arc::new(world_minus(&w, &s.assumes_gone)?);
+                    }
                     path_ok(&mut self.checker(&w, g.finger_m), &s.path)
                 }
                 (SegmentKind::Lift, Some(g)) => {
-                    let w = self.world_without(&g.object);
+                    let mut w = self.world_without(&g.object);
+                    if !s.assumes_gone.is_empty() {
+                        w = Arc::new(world_minus(&w, &s.assumes_gone)?);
+                    }
                     path_ok(&mut self.checker(&w, g.finger_m), &s.path)
                 }
                 (_, None) => false,
@@ -946,6 +1013,17 @@ impl<'a> Streams<'a> {
         }
         Some(vec![])
     }
+}
+
+/// `world` without the objects named in `gone` (those it has).
+fn world_minus(world: &CollisionWorld, gone: &[String]) -> Option<CollisionWorld> {
+    let mut w = world.clone();
+    for name in gone {
+        if let Some(id) = w.object_id(name) {
+            w.remove_object(id).ok()?;
+        }
+    }
+    Some(w)
 }
 
 /// Whether every waypoint and segment of `path` is valid at [`RECHECK_RESOLUTION_RAD`].
