@@ -5,7 +5,8 @@
 //!
 //! ```text
 //! cargo bench -p perception --bench sim_eval -- [--seeds N] [--seed-start S] [--tasks a,b]
-//!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]      (pipeline parameters, defaults otherwise)
+//!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]
+//!     [--voxel-colors mixed|models|BIN]     (pipeline parameters, defaults otherwise)
 //!     [--repeat N]     (run the pipeline N times per scene; times are the per-scene medians)
 //! ```
 //! One JSON line per scene, then one summary line per task and an overall summary last: the
@@ -174,6 +175,14 @@ fn main() -> Result<()> {
             "--yaw-hypotheses-large" => {
                 params.pose.yaw_hypotheses_large =
                     args.next().context("--yaw-hypotheses-large N")?.parse()?
+            }
+            "--voxel-colors" => {
+                let v = args.next().context("--voxel-colors mixed|models|BIN")?;
+                params.voxel_colors = match v.as_str() {
+                    "mixed" => perception::pipeline::VoxelColors::Mixed,
+                    "models" => perception::pipeline::VoxelColors::ModelClasses,
+                    bin => perception::pipeline::VoxelColors::Bins(bin.parse()?),
+                };
             }
             "--refine-max" => {
                 params.pose.refine_max = args.next().context("--refine-max N")?.parse()?

@@ -16,7 +16,7 @@ use crate::dbscan::{dbscan, DbscanParams};
 use crate::model::ObjectModel;
 use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
 use crate::pose::{coarse_fit, refine_pose, CoarseFit, PoseEstimate, PoseParams, PreparedModel};
-use crate::voxel::{voxel_downsample, voxel_downsample_by_color};
+use crate::voxel::{voxel_downsample, voxel_downsample_by_class, voxel_downsample_by_color};
 use crate::workspace::{crop_pointcloud2_to_world, crop_to_world, Workspace};
 use crate::{Cloud, PerceptionError};
 
@@ -29,6 +29,21 @@ pub struct TablePrior {
     pub center_xy_m: [f64; 2],
     /// Size of the table top (x, y), metres.
     pub size_xy_m: [f64; 2],
+}
+
+/// Which points may share a voxel of the object grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VoxelColors {
+    /// Any: one voxel per cell, colours averaged ([`voxel_downsample`]).
+    Mixed,
+    /// Points in the same rg-chromaticity bin of this step ([`voxel_downsample_by_color`]).
+    /// Noisy colours spread an object over neighbouring bins (more voxels, slower DBSCAN).
+    Bins(f64),
+    /// Points nearest the same model colour ([`voxel_downsample_by_class`] with the models'
+    /// chromaticities): touching objects of different colours keep their own voxels, so no
+    /// voxel of averaged colour bridges them in the colour-aware DBSCAN (Three Piece
+    /// Assembly's base and piece 2), and one object's colour noise stays in one class.
+    ModelClasses,
 }
 
 /// Pipeline parameters (defaults tuned for a 640×480 depth camera about 1 m from a tabletop).
@@ -50,13 +65,8 @@ pub struct PipelineParams {
     pub object_min_height_m: f64,
     /// Voxel edge for the object points, metres.
     pub voxel_size_m: f64,
-    /// Points of different rg chromaticity (bins of this step) keep separate voxels
-    /// ([`crate::voxel::voxel_downsample_by_color`]), so touching objects of different
-    /// colours are not bridged by voxels of averaged colour; `None` (default): a plain voxel
-    /// grid. Off by default: on the simulator's flat colours no voxel straddles two objects,
-    /// and on noisy colours (the synthetic scenes) objects spread over several bins, which
-    /// costs DBSCAN time (synthetic Coffee: 3.0 → 4.6 ms) for no accuracy gained.
-    pub voxel_chromaticity_bin: Option<f64>,
+    /// Which points may share a voxel (see [`VoxelColors`]).
+    pub voxel_colors: VoxelColors,
     /// Clustering.
     pub dbscan: DbscanParams,
     /// Largest rg-chromaticity distance between a cluster and a model colour.
@@ -91,7 +101,7 @@ impl Default for PipelineParams {
             plane_max_height_error_m: 0.03,
             object_min_height_m: 0.005,
             voxel_size_m: 0.004,
-            voxel_chromaticity_bin: None,
+            voxel_colors: VoxelColors::ModelClasses,
             dbscan: DbscanParams::default(),
             color_gate: 0.08,
             max_extent_ratio: 1.5,
@@ -255,14 +265,25 @@ pub struct Pipeline {
     /// Parameters.
     pub params: PipelineParams,
     models: Vec<PreparedModel>,
+    /// The distinct model colours' rg chromaticities (voxel colour classes).
+    model_chromaticities: Vec<[f32; 2]>,
 }
 
 impl Pipeline {
     /// Prepares the models (k-d trees) once.
     pub fn new(models: Vec<ObjectModel>, params: PipelineParams) -> Self {
+        let mut model_chromaticities: Vec<[f32; 2]> = Vec::new();
+        for m in &models {
+            if let Some(c) = crate::color::chromaticity(m.color_rgb) {
+                if !model_chromaticities.contains(&c) {
+                    model_chromaticities.push(c);
+                }
+            }
+        }
         Self {
             params,
             models: models.into_iter().map(PreparedModel::new).collect(),
+            model_chromaticities,
         }
     }
 
@@ -412,9 +433,12 @@ impl Pipeline {
         tm.set(|s| &mut s.segment_ms, t.elapsed());
 
         let t = Stamp::now();
-        let objects_cloud = match p.voxel_chromaticity_bin {
-            Some(bin) => voxel_downsample_by_color(&above, p.voxel_size_m, bin)?,
-            None => voxel_downsample(&above, p.voxel_size_m)?,
+        let objects_cloud = match p.voxel_colors {
+            VoxelColors::Mixed => voxel_downsample(&above, p.voxel_size_m)?,
+            VoxelColors::Bins(bin) => voxel_downsample_by_color(&above, p.voxel_size_m, bin)?,
+            VoxelColors::ModelClasses => {
+                voxel_downsample_by_class(&above, p.voxel_size_m, &self.model_chromaticities)?
+            }
         };
         tm.set(|s| &mut s.voxel_ms, t.elapsed());
 

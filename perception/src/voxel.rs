@@ -11,7 +11,7 @@ use crate::{Cloud, PerceptionError};
 /// # Errors
 /// [`PerceptionError::InvalidParameter`] for a non-positive or non-finite voxel size.
 pub fn voxel_downsample(cloud: &Cloud, voxel_size_m: f64) -> Result<Cloud, PerceptionError> {
-    downsample(cloud, voxel_size_m, None)
+    downsample(cloud, voxel_size_m, None::<fn([u8; 3]) -> u64>)
 }
 
 /// As [`voxel_downsample`], but points of different colours do not share a voxel: the voxel
@@ -36,7 +36,54 @@ pub fn voxel_downsample_by_color(
             reason: format!("must be a chromaticity step of at least 1/30, got {chromaticity_bin}"),
         });
     }
-    downsample(cloud, voxel_size_m, Some(chromaticity_bin))
+    let step = chromaticity_bin;
+    downsample(
+        cloud,
+        voxel_size_m,
+        Some(move |rgb: [u8; 3]| match crate::color::chromaticity(rgb) {
+            None => 1,
+            Some([r, g]) => {
+                let q = |v: f32| (f64::from(v) / step).floor().clamp(0.0, 31.0) as u64;
+                2 + q(r) * 32 + q(g)
+            }
+        }),
+    )
+}
+
+/// As [`voxel_downsample`], but points of different colour classes do not share a voxel: a
+/// point's class is the nearest of `class_chromaticities` in rg chromaticity (e.g. the task's
+/// model colours; at most 1000), dark points a class of their own. Unlike fixed bins, one
+/// object's colour noise stays in one class unless its colour lies halfway between two of
+/// them, so noisy colours do not multiply the voxels.
+///
+/// # Errors
+/// [`PerceptionError::InvalidParameter`] for a bad voxel size or more than 1000 classes.
+pub fn voxel_downsample_by_class(
+    cloud: &Cloud,
+    voxel_size_m: f64,
+    class_chromaticities: &[[f32; 2]],
+) -> Result<Cloud, PerceptionError> {
+    if class_chromaticities.len() > 1000 {
+        return Err(PerceptionError::InvalidParameter {
+            name: "class_chromaticities",
+            reason: format!("at most 1000 classes, got {}", class_chromaticities.len()),
+        });
+    }
+    downsample(
+        cloud,
+        voxel_size_m,
+        Some(|rgb: [u8; 3]| match crate::color::chromaticity(rgb) {
+            None => 1,
+            Some([r, g]) => {
+                let d2 = |c: &[f32; 2]| (c[0] - r).powi(2) + (c[1] - g).powi(2);
+                class_chromaticities
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| d2(a.1).total_cmp(&d2(b.1)))
+                    .map_or(0, |(k, _)| 2 + k as u64)
+            }
+        }),
+    )
 }
 
 /// A voxel and colour-bin key: 18 bits per cell index (±131 072 cells, ±524 m at 4 mm, wrapping
@@ -53,7 +100,7 @@ fn cell_bin_key(ix: i32, iy: i32, iz: i32, bin: u64) -> u64 {
 fn downsample(
     cloud: &Cloud,
     voxel_size_m: f64,
-    chromaticity_bin: Option<f64>,
+    class_of: Option<impl Fn([u8; 3]) -> u64>,
 ) -> Result<Cloud, PerceptionError> {
     if !(voxel_size_m.is_finite() && voxel_size_m > 0.0) {
         return Err(PerceptionError::InvalidParameter {
@@ -62,18 +109,12 @@ fn downsample(
         });
     }
     let inv = (1.0 / voxel_size_m) as f32;
-    // Colour bins (0 without binning): r and g bins of `step` (at most 31 each), dark points
-    // apart; an id below 2 + 31 · 32 + 31 < 1024, 10 bits.
+    // Colour classes (0 without): below 1024, 10 bits.
+    let binned = class_of.is_some();
     let bin_of = |i: usize| -> u64 {
-        let Some(step) = chromaticity_bin.filter(|_| cloud.has_color) else {
-            return 0;
-        };
-        match crate::color::chromaticity(cloud.color(i)) {
-            None => 1,
-            Some([r, g]) => {
-                let q = |v: f32| (f64::from(v) / step).floor().clamp(0.0, 31.0) as u64;
-                2 + q(r) * 32 + q(g)
-            }
+        match &class_of {
+            Some(f) if cloud.has_color => f(cloud.color(i)),
+            _ => 0,
         }
     };
     let mut map: IntMap<u64, u32> = IntMap::default();
@@ -90,7 +131,7 @@ fn downsample(
             (p[1] * inv).floor() as i32,
             (p[2] * inv).floor() as i32,
         );
-        let key = if chromaticity_bin.is_some() {
+        let key = if binned {
             cell_bin_key(ix, iy, iz, bin_of(i))
         } else {
             cell_key(ix, iy, iz)
@@ -166,6 +207,21 @@ mod tests {
         assert_eq!(d.color(1), [40, 40, 200]);
         assert!(voxel_downsample_by_color(&c, 0.01, 0.0).is_err());
         assert!(voxel_downsample_by_color(&c, 0.01, 0.01).is_err());
+    }
+
+    #[test]
+    fn colour_classes_keep_objects_apart_without_splitting_noisy_ones() {
+        let mut c = Cloud::with_capacity(4);
+        c.has_color = true;
+        c.push([0.001, 0.001, 0.001], [200, 40, 40]);
+        c.push([0.002, 0.001, 0.001], [40, 40, 200]);
+        // Noisy reds either side of a 0.06 bin edge (r chromaticity 0.74 and 0.67).
+        c.push([0.003, 0.001, 0.001], [200, 35, 35]);
+        c.push([0.004, 0.001, 0.001], [180, 45, 45]);
+        let classes = [[0.71, 0.14], [0.14, 0.14]];
+        let d = voxel_downsample_by_class(&c, 0.01, &classes).unwrap();
+        assert_eq!(d.len(), 2);
+        assert_eq!(voxel_downsample_by_color(&c, 0.01, 0.06).unwrap().len(), 3);
     }
 
     #[test]
