@@ -15,8 +15,8 @@ use std::time::Duration;
 
 use tests::process::NodeProcess;
 
-/// The longest the whole run may take (it takes about 15 s).
-const RUN: Duration = Duration::from_secs(90);
+/// The longest the whole run may take (it takes about 20 s).
+const RUN: Duration = Duration::from_secs(150);
 
 fn harness() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_harness"))
@@ -70,6 +70,13 @@ fn square_episodes_planned_from_perception_estimates_succeed() {
         "teleop_gate:-p",
         "--node-arg",
         "teleop_gate:robot_lost_timeout_s:=2.0",
+        // sim_robot's cameras stall after a reset until the new episode's simulated time
+        // passes the previous episode's length (perception/README.md): the second episode's
+        // first estimate comes that late, which must not end it at the default 10 s.
+        "--node-arg",
+        "teleop_gate:-p",
+        "--node-arg",
+        "teleop_gate:plan_timeout_s:=60.0",
         "--out",
         &out_s,
         "--bin-dir",
