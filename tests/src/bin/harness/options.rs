@@ -195,7 +195,8 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
                        --node-arg teleop_gate:-p --node-arg teleop_gate:human_timeout_s:=60)
   --up                 start and supervise the nodes until Ctrl-C; send no goals
   --only R1,R2         start only these roles (tamp_planner, fleet_queue, sim_robot,
-                       perception, teleop_gate, recorder, scripted_operator)
+                       perception, teleop_gate, recorder, scripted_operator; perception
+                       runs only with --observation estimated)
   --bin-dir DIR        the executables' directory (default: the harness's own, i.e.
                        ${CARGO_TARGET_DIR:-target}/<profile>)
   --install PREFIX     take the executables from a colcon install prefix instead
