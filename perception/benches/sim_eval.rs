@@ -7,6 +7,7 @@
 //! cargo bench -p perception --bench sim_eval -- [--seeds N] [--seed-start S] [--tasks a,b]
 //!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]
 //!     [--voxel-colors mixed|models|BIN]     (pipeline parameters, defaults otherwise)
+//!     [--no-priors]    (no fixture poses from the task file as extra coarse hypotheses)
 //!     [--repeat N]     (run the pipeline N times per scene; times are the per-scene medians)
 //! ```
 //! One JSON line per scene, then one summary line per task and an overall summary last: the
@@ -150,6 +151,7 @@ fn median_or_zero(v: &[f64]) -> f64 {
 
 fn main() -> Result<()> {
     let mut repeat = 1usize;
+    let mut use_priors = true;
     let mut seeds = 20u64;
     let mut seed_start = 0u64;
     let mut tasks: Vec<String> = ["square", "stack_three", "coffee"]
@@ -187,6 +189,7 @@ fn main() -> Result<()> {
             "--refine-max" => {
                 params.pose.refine_max = args.next().context("--refine-max N")?.parse()?
             }
+            "--no-priors" => use_priors = false,
             "--repeat" => {
                 repeat = args.next().context("--repeat N")?.parse()?;
                 if repeat == 0 {
@@ -204,7 +207,11 @@ fn main() -> Result<()> {
         let task = hitl_core::task::builtin(task_name)
             .with_context(|| format!("no shipped task {task_name:?}"))??;
         let models = default_task_models(&task)?;
-        let pipeline = Pipeline::new(models.models(), params);
+        let pipeline = Pipeline::new(models.models(), params).with_priors(if use_priors {
+            models.priors()
+        } else {
+            Vec::new()
+        });
         let mut tally = Tally::default();
         for seed in seed_start..seed_start + seeds {
             let scene = sim_scene::render(task_name, seed);

@@ -15,7 +15,9 @@ use crate::color::ColorStats;
 use crate::dbscan::{dbscan, DbscanParams};
 use crate::model::ObjectModel;
 use crate::plane::{fit_plane_ransac, remove_plane, PlaneFit, PlaneParams, PlanePrior};
-use crate::pose::{coarse_fit, refine_pose, CoarseFit, PoseEstimate, PoseParams, PreparedModel};
+use crate::pose::{
+    coarse_fit_with, refine_pose, CoarseFit, PoseEstimate, PoseParams, PreparedModel,
+};
 use crate::voxel::{voxel_downsample, voxel_downsample_by_class, voxel_downsample_by_color};
 use crate::workspace::{crop_pointcloud2_to_world, crop_to_world, Workspace};
 use crate::{Cloud, PerceptionError};
@@ -267,6 +269,8 @@ pub struct Pipeline {
     models: Vec<PreparedModel>,
     /// The distinct model colours' rg chromaticities (voxel colour classes).
     model_chromaticities: Vec<[f32; 2]>,
+    /// Per model: a nominal world pose tried as one more coarse hypothesis.
+    priors: Vec<Option<Isometry3<f64>>>,
 }
 
 impl Pipeline {
@@ -284,7 +288,19 @@ impl Pipeline {
             params,
             models: models.into_iter().map(PreparedModel::new).collect(),
             model_chromaticities,
+            priors: Vec::new(),
         }
+    }
+
+    /// Nominal world-from-model poses, one per model in order (`None`: none), each tried as
+    /// one more coarse hypothesis for that model ([`crate::task::TaskModels::priors`]: the
+    /// fixtures' poses from the task file). Only a hypothesis: the estimate is the ICP result
+    /// on the cluster, scored like any other, so a fixture that has moved is fitted (or
+    /// rejected) from the data.
+    #[must_use]
+    pub fn with_priors(mut self, priors: Vec<Option<Isometry3<f64>>>) -> Self {
+        self.priors = priors;
+        self
     }
 
     /// The prepared models.
@@ -505,12 +521,13 @@ impl Pipeline {
         let coarse: Vec<Option<CoarseFit>> = gated
             .iter()
             .map(|&(ci, mi, _)| {
-                coarse_fit(
+                coarse_fit_with(
                     &cluster_pts[ci],
                     &self.models[mi],
                     &plane.plane,
                     camera,
                     &p.pose,
+                    self.priors.get(mi).copied().flatten().as_slice(),
                 )
                 .ok()
             })

@@ -407,9 +407,27 @@ pub fn coarse_fit(
     camera_world: &Vector3<f64>,
     params: &PoseParams,
 ) -> Result<CoarseFit, PerceptionError> {
+    coarse_fit_with(cluster, model, table, camera_world, params, &[])
+}
+
+/// [`coarse_fit`] with `extra` world-from-model hypotheses besides the generated ones (a
+/// fixture's nominal pose from the task file): each is tried and ranked like the others, so a
+/// wrong one only costs its ICP.
+///
+/// # Errors
+/// As [`coarse_fit`].
+pub fn coarse_fit_with(
+    cluster: &[[f32; 3]],
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+    extra: &[Isometry3<f64>],
+) -> Result<CoarseFit, PerceptionError> {
     check_cluster(cluster)?;
     let pts: Vec<Vector3<f64>> = cluster.iter().map(|p| crate::util::v64(*p)).collect();
-    let hyps = initial_hypotheses(&pts, model, table, camera_world, params);
+    let mut hyps = initial_hypotheses(&pts, model, table, camera_world, params);
+    hyps.extend_from_slice(extra);
     // The points ICP scores (finite, strided as `icp` strides them), for rescoring a fit made
     // on the thinned target against the full model.
     let finite: Vec<Vector3<f64>> = pts

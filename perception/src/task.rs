@@ -68,6 +68,10 @@ pub struct TaskObject {
     pub model_from_object: Isometry3<f64>,
     /// Whether parts were cut at the table top.
     pub clipped: bool,
+    /// The model pose the task file fixes (fixtures, and movable objects with a fixed start):
+    /// `world_from_object * model_from_object⁻¹` of the object's `pose`; `None` for objects
+    /// placed in a region at each reset.
+    pub nominal_world_from_model: Option<Isometry3<f64>>,
 }
 
 impl TaskObject {
@@ -99,6 +103,15 @@ impl TaskModels {
     /// The models, in the order of [`Self::objects`] (what [`crate::pipeline::Pipeline::new`] takes).
     pub fn models(&self) -> Vec<ObjectModel> {
         self.objects.iter().map(|o| o.model.clone()).collect()
+    }
+
+    /// The task file's fixed model poses, in the order of [`Self::objects`]
+    /// (what [`crate::pipeline::Pipeline::with_priors`] takes).
+    pub fn priors(&self) -> Vec<Option<Isometry3<f64>>> {
+        self.objects
+            .iter()
+            .map(|o| o.nominal_world_from_model)
+            .collect()
     }
 
     /// An object by name.
@@ -241,12 +254,17 @@ fn task_object(
         ("bounds_min_m".to_string(), lo.to_vec()),
         ("bounds_max_m".to_string(), hi.to_vec()),
     ]);
+    let nominal_world_from_model = o
+        .pose
+        .as_ref()
+        .map(|p| p.pose() * model_from_object.inverse());
     Ok(TaskObject {
         name: o.name.clone(),
         role: o.role,
         model,
         model_from_object,
         clipped,
+        nominal_world_from_model,
     })
 }
 
@@ -497,6 +515,33 @@ mod tests {
         let pose = Isometry3::translation(0.1, 0.2, 0.3);
         let back = frame.object_pose(&frame.model_pose(&pose));
         assert!((back.to_homogeneous() - pose.to_homogeneous()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn fixtures_carry_their_nominal_pose_and_region_objects_none() {
+        let m = models("tool_hang");
+        let priors = m.priors();
+        assert_eq!(priors.len(), m.objects.len());
+        for (o, prior) in m.objects.iter().zip(&priors) {
+            match o.name.as_str() {
+                // The stand is fixed at (-0.08, 0) on the table (0.8 m).
+                "stand" => {
+                    let t = prior.expect("the stand is a fixture").translation.vector;
+                    assert!((t.x + 0.08).abs() < 1e-9 && t.y.abs() < 1e-9, "{t:?}");
+                    assert!((o.object_pose(&prior.unwrap()).translation.z - 0.8).abs() < 1e-9);
+                }
+                _ => assert!(prior.is_none(), "{} is placed in a region", o.name),
+            }
+        }
+        let square = models("square");
+        let fixed: Vec<&str> = square
+            .objects
+            .iter()
+            .zip(square.priors())
+            .filter(|(_, p)| p.is_some())
+            .map(|(o, _)| o.name.as_str())
+            .collect();
+        assert_eq!(fixed, ["square_peg", "round_peg"]);
     }
 
     #[test]

@@ -81,7 +81,8 @@ impl TaskPipeline {
             .with_context(|| format!("no task {task_name:?} is shipped with hitl_core"))??;
         let models = default_task_models(&task)?;
         Ok(Self {
-            pipeline: Pipeline::new(models.models(), PipelineParams::default()),
+            pipeline: Pipeline::new(models.models(), PipelineParams::default())
+                .with_priors(models.priors()),
             reporter: Reporter::new(models, hold_s),
         })
     }
