@@ -141,15 +141,30 @@ fn attach_inserts_each_piece_and_the_tool_hang_frame() {
 }
 
 #[test]
+fn full_teleop_tool_hang_stands_the_lying_frame_up_inserts_it_and_hangs_the_tool() {
+    // The frame lies flat: grasped from above across its grip, lifted, rolled a quarter turn
+    // about its arm (rod down), inserted; then the tool, turned on the way into its hanging
+    // orientation, threaded onto the arm.
+    let mut s = sim("tool_hang", 3);
+    let mut h = human("tool_hang", 3, HumanModel::default());
+    assert!(h.supports(NeededAction::FullTeleop));
+    let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 1200).unwrap();
+    assert!(r.success && r.done_steps.is_some(), "{r:?}");
+    assert!(s.task_status().unwrap().report.success);
+}
+
+#[test]
 fn a_goal_without_a_skill_is_given_up_not_claimed_done() {
-    // Picking Tool Hang's frame up from the table (it lies flat: a regrasp) is beyond the
-    // scripted human: conventional teleoperation of Tool Hang neither moves nor says done.
-    let h0 = human("tool_hang", 1, HumanModel::default());
+    // Tool Hang with its first goal asking for something the scripted human has no skill for
+    // (the tool into the stand): conventional teleoperation neither moves nor says done.
+    let mut task = load_task("tool_hang").unwrap();
+    task.goals[0].literal = "Attached(tool, stand)".to_string();
+    let h0 = ScriptedOperator::new(task.clone(), HumanModel::default(), 1).unwrap();
     assert!(!h0.supports(NeededAction::FullTeleop));
     assert!(h0.supports(NeededAction::Attach));
     let mut s = sim("tool_hang", 1);
     let tcp0 = s.ee_pose_in_base();
-    let mut h = human("tool_hang", 1, HumanModel::default());
+    let mut h = ScriptedOperator::new(task, HumanModel::default(), 1).unwrap();
     let r = run_trial(&mut s, &mut h, NeededAction::FullTeleop, None, 40).unwrap();
     assert!(!r.success && r.done_steps.is_none(), "{r:?}");
     assert_eq!(h.phase(), sim_robot::operator::Phase::GaveUp);

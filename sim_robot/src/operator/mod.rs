@@ -124,6 +124,10 @@ pub enum Phase {
     Close,
     /// Lifting the object.
     Lift,
+    /// Turning the lifted object in the hand, where the lift left it, into the orientation it
+    /// goes in with: a lying object stood up (its z turned up), an object placed in a fixed
+    /// orientation (the tool hung on Tool Hang's frame) turned into it.
+    Turn,
     /// Carrying the object over its target and aligning it.
     Hover,
     /// Putting it on or in the target.
@@ -201,6 +205,9 @@ pub struct ScriptedOperator {
     /// The lid push: the next waypoint, and the hand's yaw.
     push_index: usize,
     push_yaw: f64,
+    /// The TCP as last seen, and how fast it moved since, m/s.
+    last_tcp: Option<Pose>,
+    seen_speed_m_per_s: f64,
 }
 
 /// How much a grasped object may move relative to the hand before the human thinks it fell, m.
@@ -213,6 +220,9 @@ const RETREAT_HEIGHT_M: f64 = 0.06;
 const BACK_OFF_M: f64 = 0.02;
 /// A grasp with the hand tilted more than this against the object is redone, rad.
 const GRASP_TILT_TOLERANCE_RAD: f64 = 0.1;
+/// An object placed in a fixed orientation is turned into it while carried to this far beyond
+/// its hover point along the approach, m.
+const TURN_OUT_M: f64 = 0.05;
 /// An empty grip: the fingers closed to less than this, m.
 const EMPTY_GRIP_M: f64 = 0.002;
 
@@ -251,6 +261,8 @@ impl ScriptedOperator {
             place_tries: 0,
             push_index: 0,
             push_yaw: 0.0,
+            last_tcp: None,
+            seen_speed_m_per_s: 0.0,
         })
     }
 
@@ -650,6 +662,10 @@ impl ScriptedOperator {
         };
         self.last_time_s = Some(obs.time_s);
         self.now_s = obs.time_s;
+        self.seen_speed_m_per_s = self.last_tcp.map_or(0.0, |p| {
+            (obs.ee_pose.translation.vector - p.translation.vector).norm() / dt_s
+        });
+        self.last_tcp = Some(obs.ee_pose);
         let zero = [0.0; 6];
         if self.action.is_none() {
             return Command {
@@ -728,8 +744,14 @@ impl ScriptedOperator {
                         let rel = o.inverse() * obs.ee_pose;
                         // The grasps are top-down on an upright object: a hand tilted against
                         // the object (the fingers closed on an edge of a pushed, tipped piece)
-                        // is a bad grasp the human sees and redoes.
-                        let tilt = (rel.rotation * Vector3::z()).angle(&-Vector3::z());
+                        // is a bad grasp the human sees and redoes. An object grasped as it
+                        // lies on its side: the hand tilted against the base frame's down.
+                        let lying = self.grasp_spec().is_some_and(|g| g.stands_up);
+                        let tilt = if lying {
+                            (obs.ee_pose.rotation * Vector3::z()).angle(&-Vector3::z())
+                        } else {
+                            (rel.rotation * Vector3::z()).angle(&-Vector3::z())
+                        };
                         if tilt > GRASP_TILT_TOLERANCE_RAD {
                             self.missed(obs);
                             return zero;
@@ -760,6 +782,26 @@ impl ScriptedOperator {
                     }
                 }
                 if self.reached(&d, 2.0) || stalled {
+                    if self.needs_turning(obs) {
+                        self.next(Phase::Turn, obs);
+                    } else {
+                        self.start_hover(obs);
+                    }
+                }
+                twist
+            }
+            Phase::Turn => {
+                if self.dropped(obs) {
+                    return self.fell(obs);
+                }
+                let Some(goal) = self.turn_goal(obs) else {
+                    return self.lost(obs);
+                };
+                let (d, stalled, twist) = self.drive(obs, &goal, dt_s);
+                if self.reached(&d, 1.0) || stalled {
+                    if stalled {
+                        log::debug!("operator: the turn stalled {d:?}");
+                    }
                     self.start_hover(obs);
                 }
                 twist
@@ -777,8 +819,11 @@ impl ScriptedOperator {
                     .map_or(self.model.position_tolerance_m, |p| {
                         p.align_tolerance_m.min(self.model.position_tolerance_m)
                     });
+                let slow = self
+                    .place_spec()
+                    .is_none_or(|p| self.seen_speed_m_per_s < p.align_speed_m_per_s);
                 let aligned =
-                    d.position_m < align_m && d.angle_rad < self.model.angle_tolerance_rad;
+                    d.position_m < align_m && d.angle_rad < self.model.angle_tolerance_rad && slow;
                 if aligned || stalled {
                     self.next(Phase::Insert, obs);
                 }
@@ -852,7 +897,13 @@ impl ScriptedOperator {
             }
             Phase::Retreat => {
                 let mut goal = self.tcp_at_entry;
+                let hand_z = self.tcp_at_entry.rotation * Vector3::z();
+                let on_side = hand_z.z > -0.7;
                 let away = match (self.place_spec(), self.current_target_frame(obs)) {
+                    // A hand lying on its side (the fingers one over the other, as after
+                    // standing the frame up) backs out along its own axis: going up, the
+                    // lower finger would lift the object.
+                    (Some(p), _) if p.axes.retreat_in_target.is_none() && on_side => -hand_z,
                     (Some(p), Some(t)) => p.retreat(&t),
                     _ => Vector3::z(),
                 };
@@ -877,6 +928,56 @@ impl ScriptedOperator {
         let mut goal = tcp;
         goal.translation.z += lift;
         Some(goal)
+    }
+
+    /// Whether the held object must be turned before it is carried over its target: it still
+    /// lies on its side and its grasp is one that stands it up, or its place has a fixed
+    /// orientation it is far from (more than 0.3 rad).
+    fn needs_turning(&self, obs: &Observation) -> bool {
+        let Some(o) = self.current_object(obs) else {
+            return false;
+        };
+        let lying = self.grasp_spec().is_some_and(|g| g.stands_up);
+        if lying {
+            return (o.rotation * Vector3::z()).angle(&Vector3::z()) > 0.1;
+        }
+        let fixed = self
+            .place_spec()
+            .is_some_and(|p| p.object_rotation_in_target().is_some());
+        fixed
+            && self
+                .object_turn_goal(obs)
+                .is_some_and(|g| g.rotation.angle_to(&o.rotation) > 0.3)
+    }
+
+    /// The object's goal of the turn: stood up where the lift left it, or turned into its
+    /// fixed placed orientation on the way to its hover point.
+    fn object_turn_goal(&self, obs: &Observation) -> Option<Pose> {
+        let o = self.object_at_entry;
+        let mut goal = o;
+        if self.grasp_spec().is_some_and(|g| g.stands_up) {
+            // The shortest way that brings its z up (for the lying frame, a quarter turn about
+            // its arm).
+            let z = o.rotation * Vector3::z();
+            goal.rotation = UnitQuaternion::rotation_between(&z, &Vector3::z())? * o.rotation;
+        } else {
+            // The orientation of the hover goal (without the aim's errors), carried there
+            // while turning: to TURN_OUT_M beyond the hover point along the approach, clear of
+            // the target. (Turned where the lift left it, the wrist of an arm reaching out to
+            // the side runs into its limits.)
+            let p = self.place_spec()?;
+            let t = self.current_target(obs)?;
+            let rel = self.grasp?;
+            let hover = p.object_goal(&o, &rel, &t, p.hover_dz_m, Vector3::zeros(), 0.0);
+            goal.rotation = hover.rotation;
+            goal.translation.vector = hover.translation.vector + p.back(&t) * TURN_OUT_M;
+        }
+        Some(goal)
+    }
+
+    /// The TCP goal of the turn: the object's, the hand carried along in its grasp.
+    fn turn_goal(&self, obs: &Observation) -> Option<Pose> {
+        Some(self.object_turn_goal(obs)? * self.grasp?)
     }
 
     /// A grasp came up empty: open, and try again from above.

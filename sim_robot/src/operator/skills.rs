@@ -56,9 +56,13 @@ pub(crate) struct GraspSpec {
     /// Finger position (each finger) when closed on the object, m.
     pub finger_m: f64,
     /// Whether the human can pick the object up where it starts (top-down, the object upright
-    /// or lying as the grasp expects); false for Tool Hang's frame, which lies flat and would
-    /// need a regrasp.
+    /// or lying as the grasp expects).
     pub from_rest: bool,
+    /// The object lies on its side where it starts (Tool Hang's frame, flat on the table): it
+    /// is grasped top-down as it lies (the hand checked against the base frame's down, not
+    /// the object's) and, once lifted, stood up in the hand (its z turned up) before it is
+    /// carried to its target.
+    pub stands_up: bool,
 }
 
 /// How an object goes onto its target.
@@ -76,6 +80,10 @@ pub(crate) struct PlaceSpec {
     pub release_dz_m: f64,
     /// Over the target, the object is aligned to within this before going down, m.
     pub align_tolerance_m: f64,
+    /// ... and the hand (as seen) moves slower than this: the arm lags the hand's command,
+    /// and a fast arrival would carry the object past the alignment as it starts down, m/s.
+    /// Infinite: no such wait.
+    pub align_speed_m_per_s: f64,
     /// After two blocked tries the human feels around: try `n` ≥ 1 beyond the second aims
     /// `search_step_m · √n` off, at the golden angle `n · 137.5°` (a sunflower spiral that
     /// covers the disc evenly), m. About the clearance; 0 for none.
@@ -158,6 +166,7 @@ fn cube(half_m: f64) -> GraspSpec {
     GraspSpec {
         finger_m: half_m,
         from_rest: true,
+        stands_up: false,
         point_in_object: Vector3::zeros(),
         yaw_symmetry_rad: FRAC_PI_2,
         tcp_above_m: 0.005,
@@ -184,6 +193,7 @@ impl TaskSkills {
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.01,
                         from_rest: true,
+                        stands_up: false,
                     },
                 );
                 // Peg frame at its centre (0.1 below its top); the nut (0.02 thick, frame at the
@@ -198,6 +208,7 @@ impl TaskSkills {
                         hover_dz_m: 0.13,
                         release_dz_m: 0.0,
                         align_tolerance_m: 0.003,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.004,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
@@ -219,6 +230,7 @@ impl TaskSkills {
                         hover_dz_m: 0.075,
                         release_dz_m: 0.065,
                         align_tolerance_m: 0.005,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
@@ -234,6 +246,7 @@ impl TaskSkills {
                         hover_dz_m: 0.07,
                         release_dz_m: 0.06,
                         align_tolerance_m: 0.005,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.0,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
@@ -256,6 +269,7 @@ impl TaskSkills {
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.0243,
                         from_rest: true,
+                        stands_up: false,
                     },
                 );
                 // Heights over the holder's axis site (machine frame (-0.045, 0, 0.12), the
@@ -271,6 +285,7 @@ impl TaskSkills {
                         release_dz_m: 0.03,
                         // 0.7 mm radial clearance (1.7 mm with the contact tolerance).
                         align_tolerance_m: 0.0005,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.0008,
                         anchor_in_target: [-0.045, 0.0, 0.12],
                         // The lid (hinge at (-0.01, 0, 0.158), open at 120 deg, leaning back over
@@ -301,6 +316,7 @@ impl TaskSkills {
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.017,
                         from_rest: true,
+                        stands_up: false,
                     },
                 );
                 // Piece 2's ring (a 0.04 hole) over piece 1's knob (0.034, 3 mm clearance per
@@ -316,6 +332,7 @@ impl TaskSkills {
                         hover_dz_m: 0.11,
                         release_dz_m: 0.064,
                         align_tolerance_m: 0.0015,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.002,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
@@ -331,6 +348,7 @@ impl TaskSkills {
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.017,
                         from_rest: true,
+                        stands_up: false,
                     },
                 );
                 // Into the base's 0.114 hole (6 mm clearance per side), standing on the table:
@@ -344,6 +362,7 @@ impl TaskSkills {
                         hover_dz_m: 0.09,
                         release_dz_m: 0.04,
                         align_tolerance_m: 0.002,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.003,
                         anchor_in_target: [0.0; 3],
                         lid_push_path_in_target: &[],
@@ -353,8 +372,11 @@ impl TaskSkills {
             }
             "tool_hang" | "tool_hang_broad" => {
                 // The frame by its grip (a 0.0254 cylinder around the arm, centre 0.0375 from
-                // the corner), rod down, the hand's x along the arm. Picking the frame up from
-                // the table is beyond the human here (it lies flat: a regrasp to stand it up).
+                // the corner), the hand's x along the arm. Lying flat on the table (the L's
+                // plane horizontal) it is grasped from above across the grip, the fingers
+                // closing in the L's plane; lifted, it is stood up in the hand (rolled a
+                // quarter turn about the arm, the rod down, the hand then horizontal, pointing
+                // the way the rod pointed from, the fingers closing vertically).
                 grasps.insert(
                     s("frame"),
                     GraspSpec {
@@ -363,7 +385,8 @@ impl TaskSkills {
                         tcp_above_m: 0.004,
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.0127,
-                        from_rest: false,
+                        from_rest: true,
+                        stands_up: true,
                     },
                 );
                 // The tool by its foam grip (0.025 wide, mid-handle), across it, the hand's x
@@ -378,6 +401,7 @@ impl TaskSkills {
                         fumble_direction_in_object: Vector3::x(),
                         finger_m: 0.0125,
                         from_rest: true,
+                        stands_up: false,
                     },
                 );
                 // The tool's ring (hole 1, 0.094 out along the handle) threaded onto the
@@ -398,6 +422,7 @@ impl TaskSkills {
                         hover_dz_m: 0.03,
                         release_dz_m: 0.002,
                         align_tolerance_m: 0.0005,
+                        align_speed_m_per_s: f64::INFINITY,
                         search_step_m: 0.0005,
                         anchor_in_target: [0.0765, 0.0, 0.006],
                         lid_push_path_in_target: &[],
@@ -426,6 +451,7 @@ impl TaskSkills {
                         hover_dz_m: 0.19,
                         release_dz_m: 0.022,
                         align_tolerance_m: 0.001,
+                        align_speed_m_per_s: 0.01,
                         search_step_m: 0.0015,
                         anchor_in_target: [0.0, 0.045, 0.17],
                         lid_push_path_in_target: &[],
@@ -689,8 +715,9 @@ mod tests {
         assert!(skills.place("frame", "stand").is_some());
         assert!(skills.place("tool", "frame").is_some());
         assert!(skills.can_pick_and_place("tool", "frame"));
-        // The frame lies flat: it is inserted from the hand, not picked up from the table.
-        assert!(!skills.can_pick_and_place("frame", "stand"));
+        // The frame lies flat: it is picked up as it lies and stood up in the hand.
+        assert!(skills.can_pick_and_place("frame", "stand"));
+        assert!(skills.grasp("frame").unwrap().stands_up);
         let mut other = task.clone();
         other.name = "no_such_task".into();
         let err = TaskSkills::for_task(&other).unwrap_err();
