@@ -130,6 +130,11 @@ fn max_offset_m(a: &msg::ObjectStateArray, b: &msg::ObjectStateArray) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// A message stamp in seconds.
+fn stamp_s(t: &ros2_interfaces_jazzy_serde::builtin_interfaces::msg::Time) -> f64 {
+    f64::from(t.sec) + 1e-9 * f64::from(t.nanosec)
+}
+
 fn ty(package: &str, name: &str) -> MessageTypeName {
     MessageTypeName::new(package, name)
 }
@@ -149,6 +154,9 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
             "task:=stack_three",
             "-p",
             "time_scale:=2.0",
+            // Stamps in simulated time, so the camera check below counts simulated seconds.
+            "-p",
+            "use_sim_time:=true",
         ],
         &[],
     );
@@ -179,6 +187,13 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
         .create_subscription(
             "objects/operator_view",
             msg::ObjectStateArray::message_type_name(),
+            &sensor,
+        )
+        .unwrap();
+    let wrist: Subscription<sensor_msgs::Image> = node
+        .create_subscription(
+            "camera/wrist/image_raw",
+            ty("sensor_msgs", "Image"),
             &sensor,
         )
         .unwrap();
@@ -288,6 +303,11 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
         "the arm kept moving by {drift} m after the stream stopped"
     );
 
+    // The wrist camera publishes (20 Hz while subscribed); how long this episode has run.
+    let episode_s =
+        stamp_s(&latest(&wrist, "a wrist image").header.stamp) - stamp_s(&first.header.stamp);
+    assert!(episode_s > 1.0, "the first episode ran only {episode_s} s");
+
     // Reset: a new episode of another task.
     let resp = call(
         &node,
@@ -303,6 +323,19 @@ fn a_dds_peer_moves_the_arm_by_joint_targets_and_twists_and_a_stale_stream_halts
         s.task == "square"
     });
     assert_eq!(state.seed, 7);
+    // Regression: the cameras were scheduled on the episode's time, which restarts at 0, and
+    // stayed silent after a reset until the new episode was as old as the previous one (here
+    // `episode_s`). The next wrist image follows the new episode's first state within a few
+    // control steps.
+    let reset_s = stamp_s(&state.header.stamp);
+    let image = wait_for(&wrist, "a wrist image after the reset", |m| {
+        stamp_s(&m.header.stamp) >= reset_s
+    });
+    let silent_s = stamp_s(&image.header.stamp) - reset_s;
+    assert!(
+        silent_s <= 0.2,
+        "no wrist image for {silent_s} s of simulated time after the reset (the episode before ran {episode_s} s)"
+    );
     // With L1 noise, objects/ground_truth carries the pose errors (at most 5 mm) and
     // objects/operator_view does not (decision 0007): the two differ, by no more than that.
     let (gt, view) = loop {

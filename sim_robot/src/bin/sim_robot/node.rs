@@ -439,7 +439,10 @@ fn run() -> Result<ExitCode> {
             }
             Err(e) => log::error!("task state: {e}"),
         }
-        let t = sim.time_s();
+        // The cameras run on the node's clock, not on the episode's: the episode time restarts
+        // at 0 on every reset, and scheduled on it the cameras fell silent after a reset until
+        // the new episode was as old as the previous one (regression: dds_node's reset check).
+        let t = clock_s;
         if io.points.due(&node, t) {
             let cloud = sim.render_front_cloud();
             let _ = io
