@@ -124,9 +124,10 @@ pub enum Phase {
     Close,
     /// Lifting the object.
     Lift,
-    /// Turning the lifted object in the hand, where the lift left it, into the orientation it
-    /// goes in with: a lying object stood up (its z turned up), an object placed in a fixed
-    /// orientation (the tool hung on Tool Hang's frame) turned into it.
+    /// Turning the lifted object in the hand into the orientation it goes in with: a lying
+    /// object stood up (its z turned up) where the lift left it, an object placed in a fixed
+    /// orientation (the tool hung on Tool Hang's frame) turned into it on the way to its
+    /// target.
     Turn,
     /// Carrying the object over its target and aligning it.
     Hover,
@@ -220,9 +221,13 @@ const RETREAT_HEIGHT_M: f64 = 0.06;
 const BACK_OFF_M: f64 = 0.02;
 /// A grasp with the hand tilted more than this against the object is redone, rad.
 const GRASP_TILT_TOLERANCE_RAD: f64 = 0.1;
-/// An object placed in a fixed orientation is turned into it while carried to this far beyond
-/// its hover point along the approach, m.
+/// An object placed in a fixed orientation is turned into it on the way to this far beyond its
+/// hover point along the approach and this far up, m (turned where the lift left it, over the
+/// tool's place on the table, the wrist of the arm reaching out to the side runs into its
+/// limits).
 const TURN_OUT_M: f64 = 0.05;
+/// See [`TURN_OUT_M`].
+const TURN_UP_M: f64 = 0.05;
 /// An empty grip: the fingers closed to less than this, m.
 const EMPTY_GRIP_M: f64 = 0.002;
 
@@ -961,16 +966,16 @@ impl ScriptedOperator {
             let z = o.rotation * Vector3::z();
             goal.rotation = UnitQuaternion::rotation_between(&z, &Vector3::z())? * o.rotation;
         } else {
-            // The orientation of the hover goal (without the aim's errors), carried there
-            // while turning: to TURN_OUT_M beyond the hover point along the approach, clear of
-            // the target. (Turned where the lift left it, the wrist of an arm reaching out to
-            // the side runs into its limits.)
+            // The orientation of the hover goal (without the aim's errors), turned on the way
+            // to a point beyond and above the hover point, clear of the target.
             let p = self.place_spec()?;
             let t = self.current_target(obs)?;
             let rel = self.grasp?;
             let hover = p.object_goal(&o, &rel, &t, p.hover_dz_m, Vector3::zeros(), 0.0);
             goal.rotation = hover.rotation;
-            goal.translation.vector = hover.translation.vector + p.back(&t) * TURN_OUT_M;
+            goal.translation.vector = hover.translation.vector;
+            goal.translation.vector += p.back(&t) * TURN_OUT_M;
+            goal.translation.z += TURN_UP_M;
         }
         Some(goal)
     }
