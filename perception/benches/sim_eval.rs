@@ -8,6 +8,7 @@
 //!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]
 //!     [--voxel-colors mixed|models|BIN]     (pipeline parameters, defaults otherwise)
 //!     [--no-priors]    (no fixture poses from the task file as extra coarse hypotheses)
+//!     [--clusters]     (also print each scene's clusters and where each model was placed)
 //!     [--repeat N]     (run the pipeline N times per scene; times are the per-scene medians)
 //! ```
 //! One JSON line per scene, then one summary line per task and an overall summary last: the
@@ -152,6 +153,7 @@ fn median_or_zero(v: &[f64]) -> f64 {
 fn main() -> Result<()> {
     let mut repeat = 1usize;
     let mut use_priors = true;
+    let mut show_clusters = false;
     let mut seeds = 20u64;
     let mut seed_start = 0u64;
     let mut tasks: Vec<String> = ["square", "stack_three", "coffee"]
@@ -190,6 +192,7 @@ fn main() -> Result<()> {
                 params.pose.refine_max = args.next().context("--refine-max N")?.parse()?
             }
             "--no-priors" => use_priors = false,
+            "--clusters" => show_clusters = true,
             "--repeat" => {
                 repeat = args.next().context("--repeat N")?.parse()?;
                 if repeat == 0 {
@@ -267,6 +270,39 @@ fn main() -> Result<()> {
             }
             for o in &result.objects {
                 tally.add(task_name, seed, o);
+            }
+            if show_clusters {
+                let clusters: Vec<Value> = result
+                    .estimate
+                    .clusters
+                    .iter()
+                    .map(|c| {
+                        json!({
+                            "points": c.points,
+                            "centroid_world_m": c.centroid_world_m.map(|v| round(v, 4)),
+                            "model_id": c.model_id,
+                        })
+                    })
+                    .collect();
+                let objects: Vec<Value> = result
+                    .estimate
+                    .objects
+                    .iter()
+                    .map(|o| {
+                        json!({
+                            "model_id": o.model_id,
+                            "cluster": o.cluster,
+                            "position_world_m": o.world_from_model.map(|p| {
+                                let v = p.translation.vector;
+                                [round(v.x, 4), round(v.y, 4), round(v.z, 4)]
+                            }),
+                        })
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    json!({"task": task_name, "seed": seed, "clusters": clusters, "estimates": objects})
+                );
             }
             println!(
                 "{}",

@@ -75,6 +75,12 @@ pub struct PipelineParams {
     pub color_gate: f64,
     /// A cluster may extend at most this factor times the model's radius from its centroid.
     pub max_extent_ratio: f64,
+    /// Clusters whose closest points are at most this far apart are joined into one when a
+    /// model's colour gate takes both and the joined points still fit within that model's
+    /// diameter (plus two voxels): a thin part seen through a gap (Tool Hang's lying frame,
+    /// its rod partly hidden behind the wrench) is one object, not a small one and an
+    /// unclaimed fragment. `0` disables it, metres.
+    pub merge_gap_m: f64,
     /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair, or the
     /// model's best pair (the same model on another cluster), by more than this (scores 0–1)
     /// gets no fine ICP and cannot be assigned: a part of an object that DBSCAN split off (the
@@ -107,6 +113,7 @@ impl Default for PipelineParams {
             dbscan: DbscanParams::default(),
             color_gate: 0.08,
             max_extent_ratio: 1.5,
+            merge_gap_m: 0.03,
             association_coarse_margin: 0.15,
             pose: PoseParams::default(),
             support_gap_m: Some(0.015),
@@ -402,6 +409,96 @@ impl Pipeline {
         self.estimate_world(world, cloud.len(), viewpoint_world_m, table, start)
     }
 
+    /// Joins clusters that one model's colour gate takes and whose points lie within
+    /// `merge_gap_m` of each other, while the joined points fit within that model's diameter
+    /// (see [`PipelineParams::merge_gap_m`]); the other clusters are returned unchanged.
+    fn merge_split_clusters(&self, clusters: &[Vec<usize>], cloud: &Cloud) -> Vec<Vec<usize>> {
+        let p = &self.params;
+        let mut groups: Vec<Vec<usize>> = clusters.to_vec();
+        if p.merge_gap_m <= 0.0 || groups.len() < 2 {
+            return groups;
+        }
+        let pt = |i: usize| crate::util::v64(cloud.point(i));
+        let colour_models = |g: &[usize]| -> Vec<usize> {
+            let stats = ColorStats::from_colors(g.iter().map(|&i| cloud.color(i)));
+            self.models
+                .iter()
+                .enumerate()
+                .filter(|(_, m)| f64::from(stats.distance_to(m.model.color_rgb)) <= p.color_gate)
+                .map(|(mi, _)| mi)
+                .collect()
+        };
+        let bounds = |g: &[usize]| {
+            let mut lo = Vector3::repeat(f64::INFINITY);
+            let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+            for &i in g {
+                let q = pt(i);
+                lo = lo.inf(&q);
+                hi = hi.sup(&q);
+            }
+            (lo, hi)
+        };
+        // Diameter by two sweeps (farthest from the first point, then farthest from that):
+        // within a factor of the true one, exact for elongated sets.
+        let diameter = |g: &[usize]| {
+            let far = |from: Vector3<f64>| {
+                g.iter()
+                    .map(|&i| pt(i))
+                    .max_by(|a, b| {
+                        (a - from)
+                            .norm_squared()
+                            .total_cmp(&(b - from).norm_squared())
+                    })
+                    .unwrap_or(from)
+            };
+            let a = far(pt(g[0]));
+            (far(a) - a).norm()
+        };
+        let gap2 = p.merge_gap_m * p.merge_gap_m;
+        'outer: loop {
+            let models: Vec<Vec<usize>> = groups.iter().map(|g| colour_models(g)).collect();
+            let boxes: Vec<_> = groups.iter().map(|g| bounds(g)).collect();
+            for a in 0..groups.len() {
+                for b in a + 1..groups.len() {
+                    let shared: Vec<usize> = models[a]
+                        .iter()
+                        .filter(|m| models[b].contains(m))
+                        .copied()
+                        .collect();
+                    if shared.is_empty() {
+                        continue;
+                    }
+                    let ((alo, ahi), (blo, bhi)) = (boxes[a], boxes[b]);
+                    let box_gap = (blo - ahi).sup(&(alo - bhi)).sup(&Vector3::zeros());
+                    if box_gap.norm_squared() > gap2 {
+                        continue;
+                    }
+                    let close = groups[a].iter().any(|&i| {
+                        let q = pt(i);
+                        groups[b]
+                            .iter()
+                            .any(|&j| (pt(j) - q).norm_squared() <= gap2)
+                    });
+                    if !close {
+                        continue;
+                    }
+                    let joined: Vec<usize> = groups[a].iter().chain(&groups[b]).copied().collect();
+                    let d = diameter(&joined);
+                    if shared
+                        .iter()
+                        .any(|&mi| d <= 2.0 * self.models[mi].radius_m + 2.0 * p.voxel_size_m)
+                    {
+                        groups[a] = joined;
+                        groups.swap_remove(b);
+                        continue 'outer;
+                    }
+                }
+            }
+            break;
+        }
+        groups
+    }
+
     fn estimate_world(
         &self,
         world: Cloud,
@@ -463,13 +560,18 @@ impl Pipeline {
         tm.set(|s| &mut s.cluster_ms, t.elapsed());
 
         let t = Stamp::now();
-        let cluster_pts: Vec<Vec<[f32; 3]>> = clustering
-            .clusters
+        let groups = self.merge_split_clusters(&clustering.clusters, &objects_cloud);
+        let mut labels: Vec<Option<usize>> = clustering.labels.iter().map(|_| None).collect();
+        for (gi, g) in groups.iter().enumerate() {
+            for &i in g {
+                labels[i] = Some(gi);
+            }
+        }
+        let cluster_pts: Vec<Vec<[f32; 3]>> = groups
             .iter()
             .map(|c| c.iter().map(|&i| objects_cloud.point(i)).collect())
             .collect();
-        let mut clusters: Vec<ClusterInfo> = clustering
-            .clusters
+        let mut clusters: Vec<ClusterInfo> = groups
             .iter()
             .zip(&cluster_pts)
             .map(|(idx, pts)| {
@@ -565,7 +667,7 @@ impl Pipeline {
                         &self.models[mi],
                         &plane.plane,
                         &objects_cloud,
-                        &clustering.labels,
+                        &labels,
                         ci,
                         gap,
                     )

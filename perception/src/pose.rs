@@ -37,6 +37,271 @@ pub struct PreparedModel {
     pub radius_m: f64,
     /// Angle of the model's principal horizontal axis from +x, radians.
     pub principal_yaw_rad: f64,
+    /// The model's top-down footprint, for the yaw search of upright models without spin
+    /// symmetry (`None` for spin-symmetric models).
+    pub footprint: Option<Footprint>,
+    /// Rotations about the model's z axis (quarter turns) that are not among its symmetries
+    /// but map its points onto themselves within [`NEAR_SYMMETRY_MAX_MEAN_M`] on average: a
+    /// fit and its turn by one of them score alike on fitness (Tool Hang's wrench turned end
+    /// for end: its rings are 35 and 30 mm across), so [`refine_pose`] fits both and keeps
+    /// the one with the smaller two-way residual ([`two_way_residual`]).
+    pub near_symmetries: Vec<UnitQuaternion<f64>>,
+}
+
+/// See [`PreparedModel::near_symmetries`], metres.
+pub const NEAR_SYMMETRY_MAX_MEAN_M: f64 = 0.002;
+
+fn near_symmetries(model: &ObjectModel, target: &IcpTarget) -> Vec<UnitQuaternion<f64>> {
+    if model.symmetry.z_fold().is_none() || model.points.is_empty() {
+        return Vec::new();
+    }
+    let stride = model.points.len().div_ceil(400).max(1);
+    let mut out = Vec::new();
+    for k in 1..4 {
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2 * k as f64);
+        let m = *q.to_rotation_matrix().matrix();
+        let known = model
+            .symmetry
+            .rotations
+            .iter()
+            .any(|r| (r - m).norm() < 1e-6);
+        if known {
+            continue;
+        }
+        let (mut sum, mut n) = (0.0, 0usize);
+        for p in model.points.iter().step_by(stride) {
+            let w = q * crate::util::v64(*p);
+            let (_, d2) = target
+                .tree
+                .nearest([w.x as f32, w.y as f32, w.z as f32])
+                .unwrap_or((0, 0.0));
+            sum += f64::from(d2).sqrt();
+            n += 1;
+        }
+        if sum / (n.max(1) as f64) <= NEAR_SYMMETRY_MAX_MEAN_M {
+            out.push(q);
+        }
+    }
+    out
+}
+
+/// Two-way truncated residual of a fit (`model_from_world`, the ICP's transform): the mean of
+/// min(d, `tau_m`)² from the cluster's points to the model plus the mean from the model's
+/// camera-facing points (above the removed band) to the cluster, m². Lower is better. Unlike
+/// the fitness (cluster to model only, any distance under the inlier distance counts the
+/// same) it sees a model part that sticks out where the cluster has none (the wrench's
+/// larger ring at its smaller ring's end).
+pub fn two_way_residual(
+    cluster: &[[f32; 3]],
+    cluster_tree: &KdTree,
+    model: &PreparedModel,
+    model_from_world: &Isometry3<f64>,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+    tau_m: f64,
+) -> f64 {
+    let tau2 = tau_m * tau_m;
+    let cs = cluster.len().div_ceil(400).max(1);
+    let (mut fwd, mut nf) = (0.0, 0usize);
+    for q in cluster.iter().step_by(cs) {
+        let m = model_from_world * Point3::from(crate::util::v64(*q));
+        let (_, d2) = model
+            .target
+            .tree
+            .nearest([m.x as f32, m.y as f32, m.z as f32])
+            .unwrap_or((0, f32::INFINITY));
+        fwd += f64::from(d2).min(tau2);
+        nf += 1;
+    }
+    let world_from_model = model_from_world.inverse();
+    let ms = model.model.points.len().div_ceil(800).max(1);
+    let (mut rev, mut nr) = (0.0, 0usize);
+    for (p, nrm) in model
+        .model
+        .points
+        .iter()
+        .zip(&model.model.normals)
+        .step_by(ms)
+    {
+        let pv = crate::util::v64(*p);
+        if pv.z - model.z_min_m < params.hidden_below_height_m {
+            continue;
+        }
+        let w = world_from_model * Point3::from(pv);
+        if (world_from_model.rotation * crate::util::v64(*nrm)).dot(&(camera_world - w.coords))
+            <= 0.0
+        {
+            continue;
+        }
+        let (_, d2) = cluster_tree
+            .nearest([w.x as f32, w.y as f32, w.z as f32])
+            .unwrap_or((0, f32::INFINITY));
+        rev += f64::from(d2).min(tau2);
+        nr += 1;
+    }
+    fwd / nf.max(1) as f64 + rev / nr.max(1) as f64
+}
+
+/// Cell edge of [`Footprint`], metres.
+pub const FOOTPRINT_CELL_M: f64 = 0.005;
+/// Model points lower than this above the resting face are left out of the footprint (the
+/// plane removal takes them away from the cluster), metres.
+pub const FOOTPRINT_MIN_HEIGHT_M: f64 = 0.006;
+
+/// A model's top-down footprint on a grid of [`FOOTPRINT_CELL_M`] cells (model x, y): the
+/// cells its points (above [`FOOTPRINT_MIN_HEIGHT_M`]) fall in, and the same grown by one cell.
+/// [`footprint_yaws`] scores a cluster against it at every yaw: the fraction of the cluster's
+/// points inside the grown footprint times the fraction of the footprint they cover. An L, a
+/// wrench or a stand with a column off its centre has one clear best yaw there even where
+/// its principal axis is a poor guide (an L's is its diagonal, and shifts with what is seen).
+#[derive(Debug, Clone)]
+pub struct Footprint {
+    lo: [f64; 2],
+    width: usize,
+    height: usize,
+    cells: Vec<bool>,
+    grown: Vec<bool>,
+    cell_count: usize,
+    /// Centroid of the footprint's cells, metres, model frame.
+    centroid: [f64; 2],
+}
+
+impl Footprint {
+    fn new(points: &[[f32; 3]], z_min_m: f64) -> Option<Self> {
+        let xy: Vec<[f64; 2]> = points
+            .iter()
+            .filter(|p| f64::from(p[2]) - z_min_m >= FOOTPRINT_MIN_HEIGHT_M)
+            .map(|p| [f64::from(p[0]), f64::from(p[1])])
+            .collect();
+        if xy.is_empty() {
+            return None;
+        }
+        let lo = [
+            xy.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min) - 2.0 * FOOTPRINT_CELL_M,
+            xy.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min) - 2.0 * FOOTPRINT_CELL_M,
+        ];
+        let hi = [
+            xy.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max),
+            xy.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max),
+        ];
+        let width = ((hi[0] - lo[0]) / FOOTPRINT_CELL_M) as usize + 3;
+        let height = ((hi[1] - lo[1]) / FOOTPRINT_CELL_M) as usize + 3;
+        let mut cells = vec![false; width * height];
+        for p in &xy {
+            let i = ((p[0] - lo[0]) / FOOTPRINT_CELL_M) as usize;
+            let j = ((p[1] - lo[1]) / FOOTPRINT_CELL_M) as usize;
+            cells[j * width + i] = true;
+        }
+        let mut grown = cells.clone();
+        let (mut sx, mut sy, mut cell_count) = (0.0, 0.0, 0usize);
+        for j in 0..height {
+            for i in 0..width {
+                if !cells[j * width + i] {
+                    continue;
+                }
+                cell_count += 1;
+                sx += lo[0] + (i as f64 + 0.5) * FOOTPRINT_CELL_M;
+                sy += lo[1] + (j as f64 + 0.5) * FOOTPRINT_CELL_M;
+                for dj in j.saturating_sub(1)..=(j + 1).min(height - 1) {
+                    for di in i.saturating_sub(1)..=(i + 1).min(width - 1) {
+                        grown[dj * width + di] = true;
+                    }
+                }
+            }
+        }
+        Some(Self {
+            lo,
+            width,
+            height,
+            cells,
+            grown,
+            cell_count,
+            centroid: [sx / cell_count as f64, sy / cell_count as f64],
+        })
+    }
+
+    fn cell(&self, p: [f64; 2]) -> Option<usize> {
+        let i = ((p[0] - self.lo[0]) / FOOTPRINT_CELL_M).floor();
+        let j = ((p[1] - self.lo[1]) / FOOTPRINT_CELL_M).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.width && (j as usize) < self.height)
+            .then(|| j as usize * self.width + i as usize)
+    }
+}
+
+/// One yaw of the footprint search: (score, yaw, model origin relative to the centroid).
+pub type FootprintYaw = (f64, f64, [f64; 2]);
+
+/// The best yaws of `footprint` for the cluster points `pts` (table-frame x, y relative to
+/// the cluster's centroid): `steps` yaws over `period_rad`, the footprint's centroid put on
+/// the cluster's and shifted by up to one cell each way; returns up to `count` (score, yaw,
+/// model origin relative to the centroid) at least three steps apart, best first.
+pub fn footprint_yaws(
+    footprint: &Footprint,
+    pts: &[[f64; 2]],
+    period_rad: f64,
+    steps: usize,
+    count: usize,
+) -> Vec<FootprintYaw> {
+    if pts.is_empty() || steps == 0 || count == 0 {
+        return Vec::new();
+    }
+    let mut stamp = vec![usize::MAX; footprint.cells.len()];
+    let mut best = Vec::with_capacity(steps);
+    let mut eval = 0usize;
+    for k in 0..steps {
+        let yaw = period_rad * k as f64 / steps as f64;
+        let (s, c) = yaw.sin_cos();
+        // Model origin so that the rotated footprint centroid lands on the cluster centroid.
+        let fc = footprint.centroid;
+        let base = [-(c * fc[0] - s * fc[1]), -(s * fc[0] + c * fc[1])];
+        let mut top = (f64::NEG_INFINITY, base);
+        for dx in [-1.0, 0.0, 1.0] {
+            for dy in [-1.0, 0.0, 1.0] {
+                eval += 1;
+                let o = [
+                    base[0] + dx * FOOTPRINT_CELL_M,
+                    base[1] + dy * FOOTPRINT_CELL_M,
+                ];
+                let (mut inside, mut covered) = (0usize, 0usize);
+                for q in pts {
+                    let (x, y) = (q[0] - o[0], q[1] - o[1]);
+                    let m = [c * x + s * y, -s * x + c * y];
+                    let Some(cell) = footprint.cell(m) else {
+                        continue;
+                    };
+                    if footprint.grown[cell] {
+                        inside += 1;
+                    }
+                    if footprint.cells[cell] && stamp[cell] != eval {
+                        stamp[cell] = eval;
+                        covered += 1;
+                    }
+                }
+                let score = inside as f64 / pts.len() as f64
+                    * (covered as f64 / footprint.cell_count as f64).min(1.0);
+                if score > top.0 {
+                    top = (score, o);
+                }
+            }
+        }
+        best.push((top.0, yaw, top.1));
+    }
+    let mut order: Vec<usize> = (0..steps).collect();
+    order.sort_by(|&a, &b| best[b].0.total_cmp(&best[a].0));
+    let mut out: Vec<(usize, FootprintYaw)> = Vec::new();
+    for i in order {
+        let apart = out.iter().all(|(j, _)| {
+            let d = i.abs_diff(*j);
+            d.min(steps - d) >= 3
+        });
+        if apart {
+            out.push((i, best[i]));
+            if out.len() == count {
+                break;
+            }
+        }
+    }
+    out.into_iter().map(|(_, b)| b).collect()
 }
 
 /// Models with more points than this get a thinned coarse ICP target
@@ -75,8 +340,28 @@ impl PreparedModel {
         let pts: Vec<Vector3<f64>> = model.points.iter().map(|p| crate::util::v64(*p)).collect();
         let radius_xy_m = pts.iter().map(|p| p.xy().norm()).fold(0.0, f64::max);
         let radius_m = pts.iter().map(|p| p.norm()).fold(0.0, f64::max);
-        let principal_yaw_rad = principal_yaw(pts.iter().map(|p| [p.x, p.y]));
+        // The principal axis of what a camera above the table sees: the upward-facing
+        // surface (all points when the model has no normals). Side and bottom faces the
+        // camera never sees turn the axis of a flat object away from its cluster's (Tool
+        // Hang's lying L-frame, whose grip is a cylinder under one leg, by 20–30°).
+        let up: Vec<&Vector3<f64>> = pts
+            .iter()
+            .zip(&model.normals)
+            .filter(|(_, n)| n[2] > 0.5)
+            .map(|(p, _)| p)
+            .collect();
+        let principal_yaw_rad = if up.len() >= 3 {
+            principal_yaw(up.iter().map(|p| [p.x, p.y]))
+        } else {
+            principal_yaw(pts.iter().map(|p| [p.x, p.y]))
+        };
+        let footprint = model
+            .symmetry
+            .z_fold()
+            .and_then(|_| Footprint::new(&model.points, lo[2]));
+        let near_symmetries = near_symmetries(&model, &target);
         Self {
+            near_symmetries,
             model,
             target,
             coarse_target,
@@ -84,6 +369,7 @@ impl PreparedModel {
             radius_xy_m,
             radius_m,
             principal_yaw_rad,
+            footprint,
         }
     }
 }
@@ -139,6 +425,12 @@ pub struct PoseParams {
     /// this fraction of the model's radius (the visible points' centroid is biased toward the
     /// camera). Upright objects align the centroid of the model's camera-facing points instead.
     pub center_bias_fraction: f64,
+    /// Upright models without spin symmetry: yaws the footprint search ([`footprint_yaws`])
+    /// scores over a symmetry period (0: no search) …
+    pub footprint_yaw_steps: usize,
+    /// … and how many of its best yaws become coarse hypotheses, besides the ones from the
+    /// principal axis.
+    pub footprint_hypotheses: usize,
     /// Model points within this distance of a cluster point count as seen, metres (coverage).
     pub coverage_distance_m: f64,
     /// Coverage checks at most this many model points (a regular stride).
@@ -178,6 +470,8 @@ impl Default for PoseParams {
             refine_max: 4,
             good_fitness: 0.85,
             center_bias_fraction: 0.4,
+            footprint_yaw_steps: 36,
+            footprint_hypotheses: 2,
             coverage_distance_m: 0.005,
             coverage_max_model_points: 800,
             hidden_below_height_m: 0.006,
@@ -268,6 +562,23 @@ pub fn initial_hypotheses(
             let shift = seen - up * seen.dot(&up);
             let center = on_table - shift + up * (-model.z_min_m);
             out.push(Isometry3::from_parts(Translation3::from(center), rot));
+        }
+        if let Some(fp) = &model.footprint {
+            let steps = params
+                .footprint_yaw_steps
+                .div_ceil(fold.unwrap_or(1).max(1));
+            let stride = cluster.len().div_ceil(200).max(1);
+            let pts2: Vec<[f64; 2]> = cluster
+                .iter()
+                .step_by(stride)
+                .map(|p| [(p - c).dot(&ex), (p - c).dot(&ey)])
+                .collect();
+            for (_, yaw, o) in footprint_yaws(fp, &pts2, period, steps, params.footprint_hypotheses)
+            {
+                let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+                let center = on_table + ex * o[0] + ey * o[1] + up * (-model.z_min_m);
+                out.push(Isometry3::from_parts(Translation3::from(center), rot));
+            }
         }
     } else {
         let mut cov = Matrix3::zeros();
@@ -510,13 +821,49 @@ pub fn refine_pose(
             best = Some((s, r));
         }
     }
-    let Some((_, r)) = best else {
+    let Some((_, mut r)) = best else {
         return Err(PerceptionError::TooFewPoints {
             stage: "pose estimation",
             needed: 1,
             got: 0,
         });
     };
+    if !model.near_symmetries.is_empty() {
+        // The fit turned by each near-symmetry, refined; the smallest two-way residual wins.
+        let tree = KdTree::build(cluster);
+        let tau = params.fine.inlier_distance_m;
+        let mut best_res = two_way_residual(
+            cluster,
+            &tree,
+            model,
+            &r.transform,
+            camera_world,
+            params,
+            tau,
+        );
+        for s in &model.near_symmetries {
+            let init = Isometry3::from_parts(Translation3::identity(), s.inverse()) * r.transform;
+            let alt = icp(
+                cluster,
+                &model.target,
+                &init,
+                &params.fine,
+                Some(*camera_world),
+            )?;
+            let res = two_way_residual(
+                cluster,
+                &tree,
+                model,
+                &alt.transform,
+                camera_world,
+                params,
+                tau,
+            );
+            if res < best_res {
+                (best_res, r) = (res, alt);
+            }
+        }
+    }
     let world_from_model =
         canonical_pose(&r.transform.inverse(), &model.model.symmetry, &table.normal);
     let coverage = coverage(
