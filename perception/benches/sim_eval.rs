@@ -6,6 +6,7 @@
 //! ```text
 //! cargo bench -p perception --bench sim_eval -- [--seeds N] [--seed-start S] [--tasks a,b]
 //!     [--yaw-hypotheses N] [--yaw-hypotheses-large N] [--refine-max N]
+//!     [--footprint-hypotheses N] [--footprint-yaw-steps N] [--merge-gap METRES]
 //!     [--voxel-colors mixed|models|BIN]     (pipeline parameters, defaults otherwise)
 //!     [--no-priors]    (no fixture poses from the task file as extra coarse hypotheses)
 //!     [--clusters]     (also print each scene's clusters and where each model was placed)
@@ -190,6 +191,17 @@ fn main() -> Result<()> {
             }
             "--refine-max" => {
                 params.pose.refine_max = args.next().context("--refine-max N")?.parse()?
+            }
+            "--footprint-hypotheses" => {
+                params.pose.footprint_hypotheses =
+                    args.next().context("--footprint-hypotheses N")?.parse()?
+            }
+            "--footprint-yaw-steps" => {
+                params.pose.footprint_yaw_steps =
+                    args.next().context("--footprint-yaw-steps N")?.parse()?
+            }
+            "--merge-gap" => {
+                params.merge_gap_m = args.next().context("--merge-gap METRES")?.parse()?
             }
             "--no-priors" => use_priors = false,
             "--clusters" => show_clusters = true,

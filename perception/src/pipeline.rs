@@ -81,6 +81,10 @@ pub struct PipelineParams {
     /// its rod partly hidden behind the wrench) is one object, not a small one and an
     /// unclaimed fragment. `0` disables it, metres.
     pub merge_gap_m: f64,
+    /// A cluster whose height span over the table exceeds the model's height (upright
+    /// models; its diameter otherwise) by more than this is not fitted with that model,
+    /// metres.
+    pub max_span_margin_m: f64,
     /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair, or the
     /// model's best pair (the same model on another cluster), by more than this (scores 0–1)
     /// gets no fine ICP and cannot be assigned: a part of an object that DBSCAN split off (the
@@ -114,6 +118,7 @@ impl Default for PipelineParams {
             color_gate: 0.08,
             max_extent_ratio: 1.5,
             merge_gap_m: 0.03,
+            max_span_margin_m: 0.02,
             association_coarse_margin: 0.15,
             pose: PoseParams::default(),
             support_gap_m: Some(0.015),
@@ -278,6 +283,8 @@ pub struct Pipeline {
     model_chromaticities: Vec<[f32; 2]>,
     /// Per model: a nominal world pose tried as one more coarse hypothesis.
     priors: Vec<Option<Isometry3<f64>>>,
+    /// Per model: its height (z extent of its points), metres.
+    model_heights_m: Vec<f64>,
 }
 
 impl Pipeline {
@@ -291,8 +298,16 @@ impl Pipeline {
                 }
             }
         }
+        let model_heights_m = models
+            .iter()
+            .map(|m| {
+                let (lo, hi) = m.bounds();
+                hi[2] - lo[2]
+            })
+            .collect();
         Self {
             params,
+            model_heights_m,
             models: models.into_iter().map(PreparedModel::new).collect(),
             model_chromaticities,
             priors: Vec::new(),
@@ -412,7 +427,12 @@ impl Pipeline {
     /// Joins clusters that one model's colour gate takes and whose points lie within
     /// `merge_gap_m` of each other, while the joined points fit within that model's diameter
     /// (see [`PipelineParams::merge_gap_m`]); the other clusters are returned unchanged.
-    fn merge_split_clusters(&self, clusters: &[Vec<usize>], cloud: &Cloud) -> Vec<Vec<usize>> {
+    fn merge_split_clusters(
+        &self,
+        clusters: &[Vec<usize>],
+        cloud: &Cloud,
+        table: &crate::plane::Plane,
+    ) -> Vec<Vec<usize>> {
         let p = &self.params;
         let mut groups: Vec<Vec<usize>> = clusters.to_vec();
         if p.merge_gap_m <= 0.0 || groups.len() < 2 {
@@ -484,10 +504,16 @@ impl Pipeline {
                     }
                     let joined: Vec<usize> = groups[a].iter().chain(&groups[b]).copied().collect();
                     let d = diameter(&joined);
-                    if shared
-                        .iter()
-                        .any(|&mi| d <= 2.0 * self.models[mi].radius_m + 2.0 * p.voxel_size_m)
-                    {
+                    let span = height_span(joined.iter().map(|&i| cloud.point(i)), table);
+                    if shared.iter().any(|&mi| {
+                        d <= 2.0 * self.models[mi].radius_m + 2.0 * p.voxel_size_m
+                            && span
+                                <= model_span(
+                                    &self.models[mi],
+                                    self.model_heights_m[mi],
+                                    p.pose.upright,
+                                ) + p.max_span_margin_m
+                    }) {
                         groups[a] = joined;
                         groups.swap_remove(b);
                         continue 'outer;
@@ -560,7 +586,7 @@ impl Pipeline {
         tm.set(|s| &mut s.cluster_ms, t.elapsed());
 
         let t = Stamp::now();
-        let groups = self.merge_split_clusters(&clustering.clusters, &objects_cloud);
+        let groups = self.merge_split_clusters(&clustering.clusters, &objects_cloud, &plane.plane);
         let mut labels: Vec<Option<usize>> = clustering.labels.iter().map(|_| None).collect();
         for (gi, g) in groups.iter().enumerate() {
             for &i in g {
@@ -592,6 +618,12 @@ impl Pipeline {
             })
             .collect();
         // Gates: colour, then size.
+        let model_spans: Vec<f64> = self
+            .models
+            .iter()
+            .zip(&self.model_heights_m)
+            .map(|(m, &h)| model_span(m, h, p.pose.upright))
+            .collect();
         let mut gated: Vec<(usize, usize, f64)> = Vec::new();
         for (ci, info) in clusters.iter().enumerate() {
             let extent = cluster_pts[ci]
@@ -605,9 +637,16 @@ impl Pipeline {
                     (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
                 })
                 .fold(0.0, f64::max);
+            // Height span of the cluster over the table: an upright model cannot explain a
+            // cluster taller than itself (Tool Hang's 2.5 cm lying frame and the 17 cm stand,
+            // both of nearly one colour, need no fit of each other's model).
+            let span = height_span(cluster_pts[ci].iter().copied(), &plane.plane);
             for (mi, m) in self.models.iter().enumerate() {
                 let cd = f64::from(info.color.distance_to(m.model.color_rgb));
-                if cd <= p.color_gate && extent <= p.max_extent_ratio * m.radius_m + p.voxel_size_m
+                let model_span = model_spans[mi];
+                if cd <= p.color_gate
+                    && extent <= p.max_extent_ratio * m.radius_m + p.voxel_size_m
+                    && span <= model_span + p.max_span_margin_m
                 {
                     gated.push((ci, mi, cd));
                 }
@@ -743,6 +782,25 @@ impl Pipeline {
 
 /// Whether the estimate rests on the table (lowest point within `gap_m`) or on something: a
 /// point outside cluster `own` under the object's footprint, just below its lowest point.
+/// Height span of `points` over `table` (highest minus lowest signed distance), metres.
+fn height_span(points: impl Iterator<Item = [f32; 3]>, table: &crate::plane::Plane) -> f64 {
+    let (lo, hi) = points.fold((f64::INFINITY, f64::NEG_INFINITY), |a, q| {
+        let h = table.signed_distance(q);
+        (a.0.min(h), a.1.max(h))
+    });
+    (hi - lo).max(0.0)
+}
+
+/// The largest height span over the table a cluster of `model` may have: its height
+/// `height_m` when objects stand upright, its diameter otherwise, metres.
+fn model_span(model: &PreparedModel, height_m: f64, upright: bool) -> f64 {
+    if upright {
+        height_m
+    } else {
+        2.0 * model.radius_m
+    }
+}
+
 fn supported(
     fit: &PoseEstimate,
     model: &PreparedModel,

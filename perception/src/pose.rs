@@ -246,46 +246,37 @@ pub fn footprint_yaws(
         return Vec::new();
     }
     let mut stamp = vec![usize::MAX; footprint.cells.len()];
-    let mut best = Vec::with_capacity(steps);
     let mut eval = 0usize;
-    for k in 0..steps {
-        let yaw = period_rad * k as f64 / steps as f64;
+    let mut score_at = |yaw: f64, o: [f64; 2]| {
+        eval += 1;
         let (s, c) = yaw.sin_cos();
-        // Model origin so that the rotated footprint centroid lands on the cluster centroid.
-        let fc = footprint.centroid;
-        let base = [-(c * fc[0] - s * fc[1]), -(s * fc[0] + c * fc[1])];
-        let mut top = (f64::NEG_INFINITY, base);
-        for dx in [-1.0, 0.0, 1.0] {
-            for dy in [-1.0, 0.0, 1.0] {
-                eval += 1;
-                let o = [
-                    base[0] + dx * FOOTPRINT_CELL_M,
-                    base[1] + dy * FOOTPRINT_CELL_M,
-                ];
-                let (mut inside, mut covered) = (0usize, 0usize);
-                for q in pts {
-                    let (x, y) = (q[0] - o[0], q[1] - o[1]);
-                    let m = [c * x + s * y, -s * x + c * y];
-                    let Some(cell) = footprint.cell(m) else {
-                        continue;
-                    };
-                    if footprint.grown[cell] {
-                        inside += 1;
-                    }
-                    if footprint.cells[cell] && stamp[cell] != eval {
-                        stamp[cell] = eval;
-                        covered += 1;
-                    }
-                }
-                let score = inside as f64 / pts.len() as f64
-                    * (covered as f64 / footprint.cell_count as f64).min(1.0);
-                if score > top.0 {
-                    top = (score, o);
-                }
+        let (mut inside, mut covered) = (0usize, 0usize);
+        for q in pts {
+            let (x, y) = (q[0] - o[0], q[1] - o[1]);
+            let Some(cell) = footprint.cell([c * x + s * y, -s * x + c * y]) else {
+                continue;
+            };
+            if footprint.grown[cell] {
+                inside += 1;
+            }
+            if footprint.cells[cell] && stamp[cell] != eval {
+                stamp[cell] = eval;
+                covered += 1;
             }
         }
-        best.push((top.0, yaw, top.1));
-    }
+        inside as f64 / pts.len() as f64 * (covered as f64 / footprint.cell_count as f64).min(1.0)
+    };
+    // Every yaw with the footprint's centroid on the cluster's (the model origin where the
+    // rotated centroid lands on it) …
+    let fc = footprint.centroid;
+    let mut best: Vec<FootprintYaw> = (0..steps)
+        .map(|k| {
+            let yaw = period_rad * k as f64 / steps as f64;
+            let (s, c) = yaw.sin_cos();
+            let o = [-(c * fc[0] - s * fc[1]), -(s * fc[0] + c * fc[1])];
+            (score_at(yaw, o), yaw, o)
+        })
+        .collect();
     let mut order: Vec<usize> = (0..steps).collect();
     order.sort_by(|&a, &b| best[b].0.total_cmp(&best[a].0));
     let mut out: Vec<(usize, FootprintYaw)> = Vec::new();
@@ -295,12 +286,28 @@ pub fn footprint_yaws(
             d.min(steps - d) >= 3
         });
         if apart {
+            // … then the best few shifted by up to one cell each way (the visible part's
+            // centroid is off the footprint's).
+            let (_, yaw, base) = best[i];
+            for dx in [-1.0, 0.0, 1.0] {
+                for dy in [-1.0, 0.0, 1.0] {
+                    let o = [
+                        base[0] + dx * FOOTPRINT_CELL_M,
+                        base[1] + dy * FOOTPRINT_CELL_M,
+                    ];
+                    let sc = score_at(yaw, o);
+                    if sc > best[i].0 {
+                        best[i] = (sc, yaw, o);
+                    }
+                }
+            }
             out.push((i, best[i]));
             if out.len() == count {
                 break;
             }
         }
     }
+    out.sort_by(|a, b| b.1 .0.total_cmp(&a.1 .0));
     out.into_iter().map(|(_, b)| b).collect()
 }
 
@@ -402,8 +409,10 @@ pub struct PoseParams {
     pub yaw_hypotheses: usize,
     /// Yaw hypotheses over a full turn for models whose horizontal radius exceeds
     /// `large_model_radius_m`: the same yaw step moves a large model's far end further, out of
-    /// the coarse ICP's reach (the coffee machine, radius 0.12 m, locks onto its half-turn
-    /// from 4 hypotheses).
+    /// the coarse ICP's reach. 2 (the principal axis both ways): such models get the
+    /// footprint search's yaws too ([`footprint_yaws`]), which do better than a finer step
+    /// (the coffee machine, radius 0.12 m, locked onto its half-turn from 4 principal-axis
+    /// yaws; Tool Hang needed 8 of them, and 16 for its lying frame, before the search).
     pub yaw_hypotheses_large: usize,
     /// See `yaw_hypotheses_large`, metres.
     pub large_model_radius_m: f64,
@@ -445,7 +454,7 @@ impl Default for PoseParams {
         Self {
             upright: true,
             yaw_hypotheses: 4,
-            yaw_hypotheses_large: 8,
+            yaw_hypotheses_large: 2,
             large_model_radius_m: 0.09,
             coarse: IcpParams {
                 method: IcpMethod::PointToPlane,
@@ -563,11 +572,18 @@ pub fn initial_hypotheses(
             let center = on_table - shift + up * (-model.z_min_m);
             out.push(Isometry3::from_parts(Translation3::from(center), rot));
         }
-        if let Some(fp) = &model.footprint {
+        // The footprint search where the principal-axis yaws leave gaps wider than 45° (a
+        // cube's or square peg's quarter-turn period is already sampled every 45°).
+        let gap_rad = period / k as f64;
+        if let Some(fp) = model
+            .footprint
+            .as_ref()
+            .filter(|_| gap_rad > std::f64::consts::FRAC_PI_4 + 1e-9)
+        {
             let steps = params
                 .footprint_yaw_steps
                 .div_ceil(fold.unwrap_or(1).max(1));
-            let stride = cluster.len().div_ceil(200).max(1);
+            let stride = cluster.len().div_ceil(120).max(1);
             let pts2: Vec<[f64; 2]> = cluster
                 .iter()
                 .step_by(stride)
@@ -1078,5 +1094,123 @@ mod tests {
             truth.rotation.to_rotation_matrix().matrix(),
         );
         assert!(dt < 0.002 && dr < 0.03, "{dt} m, {dr} rad");
+    }
+
+    fn tool_hang_model(name: &str) -> PreparedModel {
+        let task = hitl_core::task::builtin("tool_hang").unwrap().unwrap();
+        let models = crate::task::default_task_models(&task).unwrap();
+        let o = models.objects.iter().find(|o| o.name == name).unwrap();
+        PreparedModel::new(o.model.clone())
+    }
+
+    fn resting(model: &PreparedModel, x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
+        pose_xyz_yaw([x, y, 0.8 - model.z_min_m], yaw)
+    }
+
+    #[test]
+    fn the_footprint_search_finds_the_yaw_of_a_lying_l() {
+        let frame = tool_hang_model("frame");
+        let fp = frame
+            .footprint
+            .as_ref()
+            .expect("no spin symmetry: a footprint");
+        let cam = Vector3::new(0.9, 0.0, 1.5);
+        for (i, yaw) in [-1.1, -0.9, 0.4, 2.5].into_iter().enumerate() {
+            let truth = resting(&frame, -0.05, -0.24, yaw);
+            let cluster = visible_points(&frame.model, &truth, &cam, i as u64);
+            let n = cluster.len() as f64;
+            let c = cluster
+                .iter()
+                .map(|p| crate::util::v64(*p))
+                .sum::<Vector3<f64>>()
+                / n;
+            let pts: Vec<[f64; 2]> = cluster
+                .iter()
+                .map(|p| [f64::from(p[0]) - c.x, f64::from(p[1]) - c.y])
+                .collect();
+            let best = footprint_yaws(fp, &pts, TAU, 36, 2);
+            let err = |a: f64| {
+                (a - yaw + 3.0 * std::f64::consts::PI).rem_euclid(TAU) - std::f64::consts::PI
+            };
+            assert!(err(best[0].1).abs() < 0.1, "yaw {yaw}: best {:?}", best);
+            // The origin it proposes is within a cell or two of the truth.
+            let o = Vector3::new(c.x + best[0].2[0], c.y + best[0].2[1], 0.0);
+            let t = truth.translation.vector;
+            assert!(
+                (o.xy() - t.xy()).norm() < 0.012,
+                "yaw {yaw}: {o:?} vs {t:?}"
+            );
+            // And the whole estimate is within L1.
+            let table = Plane::from_point_normal(Vector3::new(0.0, 0.0, 0.8), Vector3::z());
+            let est =
+                estimate_pose(&cluster, &frame, &table, &cam, &PoseParams::default()).unwrap();
+            let dt = (est.world_from_model.translation.vector - t).norm();
+            let dr = frame.model.symmetry.rotation_error_rad(
+                est.world_from_model.rotation.to_rotation_matrix().matrix(),
+                truth.rotation.to_rotation_matrix().matrix(),
+            );
+            assert!(
+                dt < 0.005 && dr < 5f64.to_radians(),
+                "yaw {yaw}: {dt} m, {dr} rad"
+            );
+        }
+    }
+
+    #[test]
+    fn the_wrench_turned_end_for_end_is_told_apart_by_its_rings() {
+        let tool = tool_hang_model("tool");
+        // Its half-turn about z maps the handle onto itself and the rings nearly so.
+        assert_eq!(tool.near_symmetries.len(), 1, "{:?}", tool.near_symmetries);
+        let half = tool.near_symmetries[0];
+        assert!((half.angle() - std::f64::consts::PI).abs() < 1e-9);
+        // A symmetric model has none beyond its symmetries.
+        let cube = PreparedModel::new(ObjectModel::cube("c", 0.02, [0; 3], 0.0025));
+        assert!(cube.near_symmetries.is_empty());
+        let table = Plane::from_point_normal(Vector3::new(0.0, 0.0, 0.8), Vector3::z());
+        let cam = Vector3::new(0.9, 0.0, 1.5);
+        let params = PoseParams::default();
+        for (i, yaw) in [-1.9, 0.7].into_iter().enumerate() {
+            let truth = resting(&tool, 0.04, -0.2, yaw);
+            let cluster = visible_points(&tool.model, &truth, &cam, 10 + i as u64);
+            let tree = KdTree::build(&cluster);
+            let turned = truth * Isometry3::from_parts(Translation3::identity(), half);
+            let right = two_way_residual(
+                &cluster,
+                &tree,
+                &tool,
+                &truth.inverse(),
+                &cam,
+                &params,
+                0.004,
+            );
+            let wrong = two_way_residual(
+                &cluster,
+                &tree,
+                &tool,
+                &turned.inverse(),
+                &cam,
+                &params,
+                0.004,
+            );
+            assert!(right < 0.8 * wrong, "yaw {yaw}: {right} vs {wrong}");
+            // The fine stage started from the turned pose alone ends at the true one.
+            let start = icp(
+                &cluster,
+                &tool.target,
+                &turned.inverse(),
+                &params.fine,
+                Some(cam),
+            )
+            .unwrap();
+            let coarse = CoarseFit {
+                ranked: vec![(1.0, start)],
+            };
+            let est = refine_pose(&cluster, &tool, &coarse, &table, &cam, &params).unwrap();
+            let dr = tool.model.symmetry.rotation_error_rad(
+                est.world_from_model.rotation.to_rotation_matrix().matrix(),
+                truth.rotation.to_rotation_matrix().matrix(),
+            );
+            assert!(dr < 5f64.to_radians(), "yaw {yaw}: {dr} rad");
+        }
     }
 }
