@@ -81,9 +81,10 @@ pub struct PipelineParams {
     /// its rod partly hidden behind the wrench) is one object, not a small one and an
     /// unclaimed fragment. `0` disables it, metres.
     pub merge_gap_m: f64,
-    /// A cluster whose height span over the table exceeds the model's height (upright
-    /// models; its diameter otherwise) by more than this is not fitted with that model,
-    /// metres.
+    /// A cluster whose height span over the table exceeds twice the model's height (upright
+    /// models; its diameter otherwise) by more than this is not fitted with that model, and
+    /// clusters are joined ([`PipelineParams::merge_gap_m`]) only while the span stays
+    /// within the model's height plus this, metres.
     pub max_span_margin_m: f64,
     /// A (cluster, model) pair whose coarse ICP score trails the cluster's best pair, or the
     /// model's best pair (the same model on another cluster), by more than this (scores 0–1)
@@ -638,15 +639,17 @@ impl Pipeline {
                 })
                 .fold(0.0, f64::max);
             // Height span of the cluster over the table: an upright model cannot explain a
-            // cluster taller than itself (Tool Hang's 2.5 cm lying frame and the 17 cm stand,
-            // both of nearly one colour, need no fit of each other's model).
+            // cluster more than twice its height (Tool Hang's 2.5 cm lying frame and the 17 cm
+            // stand, both of nearly one colour, need no fit of each other's model); a cluster
+            // somewhat taller may be the object with a part the model lacks (the coffee
+            // machine's open lid, when it touches).
             let span = height_span(cluster_pts[ci].iter().copied(), &plane.plane);
             for (mi, m) in self.models.iter().enumerate() {
                 let cd = f64::from(info.color.distance_to(m.model.color_rgb));
                 let model_span = model_spans[mi];
                 if cd <= p.color_gate
                     && extent <= p.max_extent_ratio * m.radius_m + p.voxel_size_m
-                    && span <= model_span + p.max_span_margin_m
+                    && span <= 2.0 * model_span + p.max_span_margin_m
                 {
                     gated.push((ci, mi, cd));
                 }

@@ -161,6 +161,8 @@ pub struct Footprint {
     height: usize,
     cells: Vec<bool>,
     grown: Vec<bool>,
+    /// Per cell: the highest model point over the resting face in it and its neighbours.
+    top: Vec<f32>,
     cell_count: usize,
     /// Centroid of the footprint's cells, metres, model frame.
     centroid: [f64; 2],
@@ -168,10 +170,10 @@ pub struct Footprint {
 
 impl Footprint {
     fn new(points: &[[f32; 3]], z_min_m: f64) -> Option<Self> {
-        let xy: Vec<[f64; 2]> = points
+        let xy: Vec<[f64; 3]> = points
             .iter()
             .filter(|p| f64::from(p[2]) - z_min_m >= FOOTPRINT_MIN_HEIGHT_M)
-            .map(|p| [f64::from(p[0]), f64::from(p[1])])
+            .map(|p| [f64::from(p[0]), f64::from(p[1]), f64::from(p[2]) - z_min_m])
             .collect();
         if xy.is_empty() {
             return None;
@@ -187,12 +189,15 @@ impl Footprint {
         let width = ((hi[0] - lo[0]) / FOOTPRINT_CELL_M) as usize + 3;
         let height = ((hi[1] - lo[1]) / FOOTPRINT_CELL_M) as usize + 3;
         let mut cells = vec![false; width * height];
+        let mut own_top = vec![0.0f32; width * height];
         for p in &xy {
             let i = ((p[0] - lo[0]) / FOOTPRINT_CELL_M) as usize;
             let j = ((p[1] - lo[1]) / FOOTPRINT_CELL_M) as usize;
             cells[j * width + i] = true;
+            own_top[j * width + i] = own_top[j * width + i].max(p[2] as f32);
         }
         let mut grown = cells.clone();
+        let mut top = own_top.clone();
         let (mut sx, mut sy, mut cell_count) = (0.0, 0.0, 0usize);
         for j in 0..height {
             for i in 0..width {
@@ -205,6 +210,7 @@ impl Footprint {
                 for dj in j.saturating_sub(1)..=(j + 1).min(height - 1) {
                     for di in i.saturating_sub(1)..=(i + 1).min(width - 1) {
                         grown[dj * width + di] = true;
+                        top[dj * width + di] = top[dj * width + di].max(own_top[j * width + i]);
                     }
                 }
             }
@@ -215,6 +221,7 @@ impl Footprint {
             height,
             cells,
             grown,
+            top,
             cell_count,
             centroid: [sx / cell_count as f64, sy / cell_count as f64],
         })
@@ -232,12 +239,13 @@ impl Footprint {
 pub type FootprintYaw = (f64, f64, [f64; 2]);
 
 /// The best yaws of `footprint` for the cluster points `pts` (table-frame x, y relative to
-/// the cluster's centroid): `steps` yaws over `period_rad`, the footprint's centroid put on
+/// the cluster's centroid, and the height over the table; a point counts as inside where the
+/// model reaches that high, within a cell, so a column stands where the model's column is): `steps` yaws over `period_rad`, the footprint's centroid put on
 /// the cluster's and shifted by up to one cell each way; returns up to `count` (score, yaw,
 /// model origin relative to the centroid) at least three steps apart, best first.
 pub fn footprint_yaws(
     footprint: &Footprint,
-    pts: &[[f64; 2]],
+    pts: &[[f64; 3]],
     period_rad: f64,
     steps: usize,
     count: usize,
@@ -256,7 +264,7 @@ pub fn footprint_yaws(
             let Some(cell) = footprint.cell([c * x + s * y, -s * x + c * y]) else {
                 continue;
             };
-            if footprint.grown[cell] {
+            if footprint.grown[cell] && q[2] <= f64::from(footprint.top[cell]) + FOOTPRINT_CELL_M {
                 inside += 1;
             }
             if footprint.cells[cell] && stamp[cell] != eval {
@@ -584,10 +592,16 @@ pub fn initial_hypotheses(
                 .footprint_yaw_steps
                 .div_ceil(fold.unwrap_or(1).max(1));
             let stride = cluster.len().div_ceil(120).max(1);
-            let pts2: Vec<[f64; 2]> = cluster
+            let pts2: Vec<[f64; 3]> = cluster
                 .iter()
                 .step_by(stride)
-                .map(|p| [(p - c).dot(&ex), (p - c).dot(&ey)])
+                .map(|p| {
+                    [
+                        (p - c).dot(&ex),
+                        (p - c).dot(&ey),
+                        up.dot(p) + table.offset_m,
+                    ]
+                })
                 .collect();
             for (_, yaw, o) in footprint_yaws(fp, &pts2, period, steps, params.footprint_hypotheses)
             {
@@ -1124,9 +1138,15 @@ mod tests {
                 .map(|p| crate::util::v64(*p))
                 .sum::<Vector3<f64>>()
                 / n;
-            let pts: Vec<[f64; 2]> = cluster
+            let pts: Vec<[f64; 3]> = cluster
                 .iter()
-                .map(|p| [f64::from(p[0]) - c.x, f64::from(p[1]) - c.y])
+                .map(|p| {
+                    [
+                        f64::from(p[0]) - c.x,
+                        f64::from(p[1]) - c.y,
+                        f64::from(p[2]) - 0.8,
+                    ]
+                })
                 .collect();
             let best = footprint_yaws(fp, &pts, TAU, 36, 2);
             let err = |a: f64| {
