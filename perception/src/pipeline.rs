@@ -842,3 +842,67 @@ fn supported(
         h <= bottom + 0.5 * gap_m && h >= bottom - 2.0 * gap_m && horizontal.norm_squared() <= r2
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plane::Plane;
+
+    /// Points every 4 mm along x from `x0` to `x1` (a 4 mm square rod's top, 10 mm over the
+    /// table at z = 0.8).
+    fn rod(cloud: &mut Cloud, x0: f64, x1: f64, y: f64, rgb: [u8; 3]) -> Vec<usize> {
+        let mut idx = Vec::new();
+        let mut x = x0;
+        while x <= x1 + 1e-9 {
+            for dy in [0.0, 0.004] {
+                idx.push(cloud.len());
+                cloud.push([x as f32, (y + dy) as f32, 0.81], rgb);
+            }
+            x += 0.004;
+        }
+        idx
+    }
+
+    #[test]
+    fn clusters_split_by_a_gap_are_joined_only_when_one_model_fits_them_all() {
+        let rgb = [190, 150, 80];
+        let rod_model = ObjectModel::cuboid("rod", [0.09, 0.004, 0.004], rgb, 0.0025);
+        let grey = ObjectModel::cuboid("grey", [0.09, 0.004, 0.004], [150, 150, 150], 0.0025);
+        let pipeline = Pipeline::new(vec![rod_model, grey], PipelineParams::default());
+        let table = Plane::from_point_normal(Vector3::new(0.0, 0.0, 0.8), Vector3::z());
+        let mut cloud = Cloud::with_capacity(0);
+        // One 18 cm rod seen through a 2 cm gap: two pieces.
+        let a = rod(&mut cloud, 0.0, 0.12, 0.0, rgb);
+        let b = rod(&mut cloud, 0.14, 0.176, 0.0, rgb);
+        // Another piece of that colour 2.4 cm beyond its end: joined it would be longer than
+        // the model (its diameter is the 18 cm rod's), so it stays apart.
+        let c = rod(&mut cloud, 0.2, 0.3, 0.0, rgb);
+        // A grey piece across the first gap: no model takes both colours.
+        let d = rod(&mut cloud, 0.124, 0.136, 0.0, [150, 150, 150]);
+        let groups = pipeline.merge_split_clusters(
+            &[a.clone(), b.clone(), c.clone(), d.clone()],
+            &cloud,
+            &table,
+        );
+        assert_eq!(groups.len(), 3, "{groups:?}");
+        let mut ab: Vec<usize> = a.iter().chain(&b).copied().collect();
+        ab.sort_unstable();
+        let mut sorted: Vec<Vec<usize>> = groups
+            .into_iter()
+            .map(|mut g| {
+                g.sort_unstable();
+                g
+            })
+            .collect();
+        sorted.sort();
+        assert!(sorted.contains(&ab));
+        assert!(sorted.contains(&c));
+        assert!(sorted.contains(&d));
+        // With the gap wider than `merge_gap_m` nothing is joined.
+        let mut far = Cloud::with_capacity(0);
+        let a = rod(&mut far, 0.0, 0.10, 0.0, rgb);
+        let b = rod(&mut far, 0.14, 0.176, 0.0, rgb);
+        let groups = pipeline.merge_split_clusters(&[a, b], &far, &table);
+        assert_eq!(groups.len(), 2);
+    }
+}
