@@ -348,3 +348,117 @@ fn sweep_operator_after_handoff_square() {
         steps.len()
     );
 }
+
+/// Tool Hang through the first human action as the fleet harness runs it: the plan of seed
+/// `seed` executed, the scripted operator inserting the frame into the stand until the
+/// segment's effects hold (the frame in the stand, the hand empty: where the gate ends it),
+/// then the replan the gate sends (seed + 1, `Attached(frame, stand)` from the task state).
+/// Returns the operator's steps to the insertion (`None`: not inserted in 2400 steps, the
+/// gate's 120 s) and the replan.
+fn tool_hang_replan_after_frame(
+    seed: u64,
+) -> (
+    Option<u64>,
+    Result<tamp_planner::tamp::TaskPlan, tamp_planner::tamp::RequestError>,
+) {
+    use sim_robot::operator::trial::{observe as observe_human, use_osc};
+    use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator};
+    let (mut sim, _, _) = execute_until_human("tool_hang", seed);
+    let def = sim.task().clone();
+    let mut human = ScriptedOperator::new(def, HumanModel::default(), seed).unwrap();
+    use_osc(&mut sim).unwrap();
+    human.hand_off(NeededAction::Attach, sim.time_s());
+    let mut inserted = None;
+    for step in 0..2400 {
+        let o = observe_human(&sim).unwrap();
+        if o.holding.iter().any(|l| l == "Attached(frame, stand)") && sim.world().held().is_none() {
+            inserted = Some(step);
+            break;
+        }
+        let cmd = human.step(&o);
+        let t = sim.time_s();
+        sim.command_twist(&cmd.twist, t).unwrap();
+        sim.command_gripper(&[cmd.gripper]).unwrap();
+        sim.step();
+    }
+    let mut obs = observe(&sim);
+    obs.attached = sim
+        .task_status()
+        .unwrap()
+        .holding()
+        .into_iter()
+        .filter_map(|l| {
+            let (a, b) = l
+                .strip_prefix("Attached(")?
+                .strip_suffix(')')?
+                .split_once(", ")?;
+            Some((a.to_string(), b.to_string()))
+        })
+        .collect();
+    let planner = TampPlanner::new(None).unwrap();
+    let plan = planner.plan(
+        "tool_hang",
+        &obs,
+        &PlanOptions {
+            seed: seed + 1,
+            ..PlanOptions::default()
+        },
+    );
+    if let Ok(p) = &plan {
+        sim.switch_controllers(
+            &["joint_position_controller".to_string()],
+            &["osc_controller".to_string()],
+            sim_robot::Strictness::BestEffort,
+        )
+        .unwrap();
+        for step in p.steps.iter().take_while(|s| !s.is_human) {
+            if let Some(tr) = &step.trajectory {
+                for pt in &tr.points {
+                    sim.command_joint_positions(&pt.positions).unwrap();
+                    let r = sim.step();
+                    assert!(
+                        r.arm_blocked_by.is_none(),
+                        "seed {seed}: {} blocked by {:?}",
+                        step.name,
+                        r.arm_blocked_by
+                    );
+                }
+            }
+            let c = match step.gripper_after {
+                GripperAfter::Unchanged => continue,
+                GripperAfter::Open => -1.0,
+                GripperAfter::Close => 1.0,
+            };
+            sim.command_gripper(&[c]).unwrap();
+            for _ in 0..40 {
+                sim.step();
+            }
+        }
+    }
+    (inserted, plan)
+}
+
+/// Regression (fleet harness, Tool Hang seed 200): every replan after the frame's insertion
+/// failed (no plan in 2 s: no tool hand-off is reachable with the frame's arm pointing at or
+/// away from the robot, and plan 1 handed the frame over that way), and some insertions
+/// timed out (hand-offs with the wrist folded, joint 6 at 0.3 rad, blocked the 21 cm
+/// descent). Seed 201: the replan failed; seed 200: the insertion timed out. Both now insert
+/// and replan the tool within the gate's 2 s budget.
+#[test]
+fn tool_hang_replans_after_the_operator_inserts_the_frame() {
+    for seed in [200u64, 201, 10200] {
+        let (inserted, plan) = tool_hang_replan_after_frame(seed);
+        let steps = inserted.unwrap_or_else(|| panic!("seed {seed}: frame not inserted"));
+        assert!(steps < 400, "seed {seed}: {steps} steps to insert");
+        let plan = plan.unwrap_or_else(|e| panic!("seed {seed}: replan refused: {e}"));
+        assert_eq!(
+            plan.status,
+            PlanStatus::Solved,
+            "seed {seed}: {}",
+            plan.message
+        );
+        let human: Vec<_> = plan.steps.iter().filter(|s| s.is_human).collect();
+        assert_eq!(human.len(), 1, "seed {seed}");
+        assert_eq!(human[0].args[0], "tool", "seed {seed}");
+    }
+}

@@ -770,6 +770,7 @@ impl TampPlanner {
                     .insert(o.clone(), list.iter().map(|p| tp * p.attached).collect());
             }
         }
+        ev.prune_nominal();
         ev.named.insert(
             problem::Q0.into(),
             Value::Conf(std::sync::Arc::new(ConfValue {

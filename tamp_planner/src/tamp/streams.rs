@@ -234,7 +234,14 @@ pub(crate) struct Streams<'a> {
     pub moved_first: HashMap<String, Vec<String>>,
     /// The order of each object's constraint entries (computed on first use).
     entry_orders: HashMap<String, Vec<usize>>,
+    /// Per object of [`Streams::nominal`] whose list [`Streams::prune_nominal`] cut: every
+    /// nominal attached pose (base frame) and whether a later hand-off onto it is reachable.
+    nominal_usable: HashMap<String, (Vec<Pose>, Vec<bool>)>,
 }
+
+/// Entries of a dependent object's constraints tried per nominal attached pose of its
+/// target by [`Streams::prune_nominal`] (in the planner's own entry order).
+const NOMINAL_PROBE_ENTRIES: usize = 8;
 
 impl<'a> Streams<'a> {
     pub fn new(
@@ -268,7 +275,126 @@ impl<'a> Streams<'a> {
             hand_in_tcp: super::grasps::open_hand_spheres_in_tcp(&motion.panda, &motion.robot),
             entry_orders: HashMap::new(),
             moved_first: HashMap::new(),
+            nominal_usable: HashMap::new(),
         }
+    }
+
+    /// Keeps, of each target's nominal attached poses ([`Streams::nominal`]: the Tool Hang
+    /// frame in the stand at its four quarter turns), those where the hand-off of an object
+    /// attached to it later (the tool) has a collision-free IK solution with the target at
+    /// that pose (up to [`NOMINAL_PROBE_ENTRIES`] entries tried each); the target's own
+    /// default entries are then only those handing it over at a kept turn
+    /// ([`Streams::entry_index`]). The human inserts the object at the turn it is handed
+    /// over at, and the replan after that attach starts from there: with the frame's arm
+    /// pointing at or away from the robot no tool hand-off is reachable, so a plan that
+    /// handed the frame over that way could never be finished (regression: the fleet
+    /// harness's Tool Hang replans after the frame insertion all failed). Nothing is cut
+    /// when no pose or every pose passes, or the constraints are learned.
+    pub fn prune_nominal(&mut self) {
+        if !self.constraints.is_default() {
+            return;
+        }
+        let targets: Vec<String> = self.nominal.keys().cloned().collect();
+        for t in targets {
+            let list = self.nominal[&t].clone();
+            let dependents: Vec<String> = self
+                .task
+                .attachments()
+                .into_iter()
+                .filter(|(_, tt)| *tt == t)
+                .map(|(o, _)| o)
+                .collect();
+            let Some(t_id) = self.scene.world.object_id(&t) else {
+                continue;
+            };
+            let mut usable = vec![false; list.len()];
+            for (k, pose) in list.iter().enumerate() {
+                let mut world = self.scene.world.clone();
+                if world.set_object_pose(t_id, *pose).is_err() {
+                    continue;
+                }
+                'dep: for d in &dependents {
+                    let Some(ac) = self.constraints.for_pair(d, &t) else {
+                        continue;
+                    };
+                    let mut order: Vec<usize> = (0..ac.entries.len()).collect();
+                    let centroid = self.task.object(d).map_or_else(Vector3::zeros, |o| {
+                        centroid(&o.shapes_at(&self.scene.joints))
+                    });
+                    order.sort_by_cached_key(|&i| {
+                        let e = &ac.entries[i];
+                        let approach = e.attach_grasp.inverse().rotation * Vector3::z();
+                        let off = (e.attach_grasp.inverse().translation.vector - centroid).norm();
+                        (
+                            approach.amax() < 1.0 - 1e-6,
+                            (off / CENTROID_BIN_M).floor() as i64,
+                        )
+                    });
+                    for &i in order.iter().take(NOMINAL_PROBE_ENTRIES) {
+                        let e = &ac.entries[i];
+                        let g = GraspValue {
+                            id: 0,
+                            object: d.clone(),
+                            tcp_t_obj: e.attach_grasp,
+                            finger_m: e.finger_m,
+                            entry: Some(i),
+                        };
+                        let Some(w) = held_world(self.task, &world, &self.scene.joints, &g) else {
+                            continue;
+                        };
+                        let tcp = pose * e.pre_attach * e.attach_grasp.inverse();
+                        if self
+                            .ik(
+                                &w,
+                                e.finger_m,
+                                &tcp,
+                                &self.scene.q0,
+                                self.seed ^ hash_str(&format!("probe/{t}/{k}/{i}")),
+                                None,
+                                HANDOFF_LIMIT_MARGIN_RAD,
+                            )
+                            .is_some()
+                        {
+                            usable[k] = true;
+                            break 'dep;
+                        }
+                    }
+                }
+            }
+            if usable.iter().any(|u| *u) && !usable.iter().all(|u| *u) {
+                let kept = list
+                    .iter()
+                    .zip(&usable)
+                    .filter(|(_, u)| **u)
+                    .map(|(p, _)| *p)
+                    .collect();
+                self.nominal.insert(t.clone(), kept);
+                self.nominal_usable.insert(t, (list, usable));
+            }
+        }
+    }
+
+    /// Whether `object`'s default entry `entry` hands it over at a turn that
+    /// [`Streams::prune_nominal`] kept (true when nothing was cut).
+    fn hands_over_usably(&self, object: &str, entry: usize) -> bool {
+        let Some((list, usable)) = self.nominal_usable.get(object) else {
+            return true;
+        };
+        let Some(ac) = self.constraints.for_object(object) else {
+            return true;
+        };
+        let Some(target) = self.scene.poses.get(&ac.target) else {
+            return true;
+        };
+        let rot = (target * ac.entries[entry].pre_attach).rotation;
+        list.iter()
+            .zip(usable)
+            .min_by(|a, b| {
+                a.0.rotation
+                    .angle_to(&rot)
+                    .total_cmp(&b.0.rotation.angle_to(&rot))
+            })
+            .is_none_or(|(_, u)| *u)
     }
 
     fn id(&mut self) -> u64 {
@@ -501,6 +627,7 @@ impl<'a> Streams<'a> {
                         )
                     };
                     order.sort_by_cached_key(|&i| key(i));
+                    order.retain(|&i| self.hands_over_usably(object, i));
                 }
             }
         }
@@ -830,7 +957,11 @@ impl<'a> Streams<'a> {
         // configuration at a joint limit would stop the arm in some directions, and the human
         // step would fail for reasons the human cannot see (regression: Square hand-offs with
         // joint 2 within 0.003 rad of its limit were blocked on every try).
-        let q = self.ik(
+        let self_world = CollisionWorld::new(self.motion.robot.clone());
+        let o = Self::body(&call.inputs[0])?;
+        let t = Self::body(&call.inputs[3])?;
+        let descent = self.handoff_descent(o, t, &p.pose, &g.tcp_t_obj);
+        let q = self.ik_accepting(
             &world,
             g.finger_m,
             &tcp,
@@ -838,12 +969,104 @@ impl<'a> Streams<'a> {
             call.seed,
             None,
             HANDOFF_LIMIT_MARGIN_RAD,
+            |q| {
+                self_clear_for_handoff(self.motion, &self_world, q, g.finger_m)
+                    && self.descent_reachable(&self_world, g.finger_m, q, &descent, call.seed)
+            },
         )?;
         Some(vec![Value::Conf(Arc::new(ConfValue {
             q,
             pre: None,
             assumes_gone: Vec::new(),
         }))])
+    }
+
+    /// The TCP poses along the human's motion from the hand-off `pre` (the object's pose,
+    /// held with `tcp_t_obj`) to the attached pose, every [`DESCENT_STEP_M`], where the goal
+    /// gives placements (Three Piece Assembly, Tool Hang: the frame goes 21 cm down into the
+    /// stand); empty otherwise. The placement is the one whose target pose, implied by
+    /// `pre`, is nearest the target's observed or nominal poses.
+    fn handoff_descent(&self, o: &str, t: &str, pre: &Pose, tcp_t_obj: &Pose) -> Vec<Pose> {
+        let Some(list) = self.task.attach_placements(o, t) else {
+            return Vec::new();
+        };
+        let mut known: Vec<Pose> = self.scene.poses.get(t).copied().into_iter().collect();
+        if let Some(n) = self.nominal.get(t) {
+            known.extend(n.iter().copied());
+        }
+        let score = |pl: &hitl_core::task::AttachPlacement| {
+            let tp = pre * pl.pre_attach.inverse();
+            known
+                .iter()
+                .map(|k| {
+                    let d = hitl_core::se3::pose_distance(&tp, k);
+                    d.position_m + 0.1 * d.angle_rad
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let Some(pl) = list.iter().min_by(|a, b| score(a).total_cmp(&score(b))) else {
+            return Vec::new();
+        };
+        let attached = pre * pl.pre_attach.inverse() * pl.attached;
+        let len = (attached.translation.vector - pre.translation.vector).norm();
+        let n = (len / DESCENT_STEP_M).ceil().max(1.0) as usize;
+        (1..=n)
+            .map(|i| {
+                let s = i as f64 / n as f64;
+                let obj = Pose::from_parts(
+                    Translation3::from(
+                        pre.translation.vector.lerp(&attached.translation.vector, s),
+                    ),
+                    pre.rotation.slerp(&attached.rotation, s),
+                );
+                obj * tcp_t_obj.inverse()
+            })
+            .collect()
+    }
+
+    /// Whether the arm follows `descent` from `q` (IK seeded from the previous point, each
+    /// close to it) within the joint limits and keeping [`DESCENT_SELF_CLEARANCE_M`] between
+    /// its own links: the operator moves the hand there by twists without posture control
+    /// (regression: Tool Hang frames handed over with the wrist folded (joint 6 at 0.31 rad)
+    /// ended their 21 cm descent with link 5 3-8 mm into the hand, and the replan was refused).
+    fn descent_reachable(
+        &self,
+        self_world: &CollisionWorld,
+        finger_m: f64,
+        q: &ArmConfig,
+        descent: &[Pose],
+        seed: u64,
+    ) -> bool {
+        let mut prev = *q;
+        for (i, tcp) in descent.iter().enumerate() {
+            let next = self.ik_accepting(
+                self_world,
+                finger_m,
+                tcp,
+                &prev,
+                seed ^ (i as u64 + 1),
+                Some(&prev),
+                DESCENT_LIMIT_MARGIN_RAD,
+                |qq| {
+                    distance(&prev, qq) < DESCENT_MAX_STEP_RAD
+                        && self_world
+                            .distance(
+                                &self
+                                    .motion
+                                    .panda
+                                    .configuration(qq, finger_m)
+                                    .unwrap_or_default(),
+                                &mut self_world.scratch(),
+                            )
+                            .is_ok_and(|d| d.distance_m >= DESCENT_SELF_CLEARANCE_M)
+                },
+            );
+            match next {
+                Some(n) => prev = n,
+                None => return false,
+            }
+        }
+        true
     }
 
     fn rrt(
@@ -1117,6 +1340,40 @@ impl StreamEvaluator for Streams<'_> {
 /// Margin from every joint limit that a hand-off configuration (where the operator or policy
 /// takes over with end-effector twists) keeps, rad.
 pub const HANDOFF_LIMIT_MARGIN_RAD: f64 = 0.3;
+
+/// Clearance between the robot's own links (its collision spheres, the self-checked pairs)
+/// that a hand-off configuration keeps, m. The operator's twists move the arm without
+/// posture control, so a hand-off with the wrist folded against link 5 ends the human step
+/// with the arm in self-collision, and the replan from there is refused as penetrating
+/// (regression: Tool Hang frames handed over with their arm sideways, link 5 3-8 mm into the
+/// hand after the insertion).
+pub const HANDOFF_SELF_CLEARANCE_M: f64 = 0.01;
+
+/// Spacing of the checked points of the human's motion after a hand-off, m.
+pub const DESCENT_STEP_M: f64 = 0.02;
+/// Self-clearance kept along the human's motion after a hand-off, m.
+pub const DESCENT_SELF_CLEARANCE_M: f64 = 0.005;
+/// Joint-limit margin kept along the human's motion after a hand-off, rad.
+pub const DESCENT_LIMIT_MARGIN_RAD: f64 = 0.05;
+/// Largest joint-space step between consecutive checked points of that motion, rad.
+pub const DESCENT_MAX_STEP_RAD: f64 = 0.3;
+
+/// Whether the arm at `q` (fingers at `finger_m`) keeps [`HANDOFF_SELF_CLEARANCE_M`] between
+/// its own links.
+pub fn self_clear_for_handoff(
+    motion: &PandaMotion,
+    self_world: &CollisionWorld,
+    q: &ArmConfig,
+    finger_m: f64,
+) -> bool {
+    let Ok(full) = motion.panda.configuration(q, finger_m) else {
+        return false;
+    };
+    let mut scratch = self_world.scratch();
+    self_world
+        .distance(&full, &mut scratch)
+        .is_ok_and(|d| d.distance_m >= HANDOFF_SELF_CLEARANCE_M)
+}
 
 /// Whether every joint of `q` is at least `margin_rad` inside `bounds`.
 fn within_margin(
