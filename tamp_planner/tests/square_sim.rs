@@ -351,7 +351,8 @@ fn sweep_operator_after_handoff_square() {
 
 /// Tool Hang through the first human action as the fleet harness runs it: the plan of seed
 /// `seed` executed, the scripted operator inserting the frame into the stand until the
-/// segment's effects hold (the frame in the stand, the hand empty: where the gate ends it),
+/// segment's effect holds (`Attached(frame, stand)`, while the fingers still hold the frame:
+/// where the gate ends it),
 /// then the replan the gate sends (seed + 1, `Attached(frame, stand)` from the task state).
 /// Returns the operator's steps to the insertion (`None`: not inserted in 2400 steps, the
 /// gate's 120 s) and the replan.
@@ -371,7 +372,7 @@ fn tool_hang_replan_after_frame(
     let mut inserted = None;
     for step in 0..2400 {
         let o = observe_human(&sim).unwrap();
-        if o.holding.iter().any(|l| l == "Attached(frame, stand)") && sim.world().held().is_none() {
+        if o.holding.iter().any(|l| l == "Attached(frame, stand)") {
             inserted = Some(step);
             break;
         }
@@ -423,6 +424,13 @@ fn tool_hang_replan_after_frame(
                         r.arm_blocked_by
                     );
                 }
+                let last = &tr.points.last().unwrap().positions;
+                let err = sim.joint_state().position[..7]
+                    .iter()
+                    .zip(last)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(err < 0.01, "seed {seed}: {} ends {err} rad off", step.name);
             }
             let c = match step.gripper_after {
                 GripperAfter::Unchanged => continue,
@@ -442,8 +450,11 @@ fn tool_hang_replan_after_frame(
 /// failed (no plan in 2 s: no tool hand-off is reachable with the frame's arm pointing at or
 /// away from the robot, and plan 1 handed the frame over that way), and some insertions
 /// timed out (hand-offs with the wrist folded, joint 6 at 0.3 rad, blocked the 21 cm
-/// descent). Seed 201: the replan failed; seed 200: the insertion timed out. Both now insert
-/// and replan the tool within the gate's 2 s budget.
+/// descent), and once the replan solved, its first move dragged the frame (still in the
+/// fingers: the gate ends the segment at `Attached`, before the human lets go) against the
+/// stand. Seed 201: the replan failed; seed 200: the insertion timed out. Both now insert,
+/// replan the tool within the gate's 2 s budget (opening the fingers first), and the plan up
+/// to the tool's hand-off runs on the simulator unblocked.
 #[test]
 fn tool_hang_replans_after_the_operator_inserts_the_frame() {
     for seed in [200u64, 201, 10200] {
@@ -460,5 +471,14 @@ fn tool_hang_replans_after_the_operator_inserts_the_frame() {
         let human: Vec<_> = plan.steps.iter().filter(|s| s.is_human).collect();
         assert_eq!(human.len(), 1, "seed {seed}");
         assert_eq!(human[0].args[0], "tool", "seed {seed}");
+        // The human step ends with the frame `Attached` while the fingers still hold it
+        // (as the gate ends it): the plan opens them before it moves.
+        assert_eq!(
+            plan.steps[0].name,
+            tamp_planner::tamp::RELEASE_STEP,
+            "seed {seed}"
+        );
+        assert_eq!(plan.steps[0].gripper_after, GripperAfter::Open);
+        assert!(plan.steps[0].trajectory.is_none());
     }
 }

@@ -61,6 +61,14 @@ pub struct HeldObject {
     pub grasp: Pose,
 }
 
+/// The name of the step that opens an empty hand's closed fingers before the first motion
+/// (not an action of the PDDL domain; see [`TaskPlan::steps`]).
+pub const RELEASE_STEP: &str = "release";
+
+/// Fingers closed by more than this (from fully open, each finger) with nothing held make a
+/// plan start with [`RELEASE_STEP`], m.
+pub const RELEASE_FINGER_MARGIN_M: f64 = 0.002;
+
 /// The observed state of a request, in the robot base frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
@@ -180,7 +188,8 @@ pub struct TaskPlan {
     pub status: PlanStatus,
     /// What happened, for a user.
     pub message: String,
-    /// Actions in order (empty unless solved).
+    /// Actions in order (empty unless solved); a plan from an empty hand with closed fingers
+    /// starts with [`RELEASE_STEP`], which opens them (no trajectory, effect `Empty`).
     pub steps: Vec<PlanStep>,
     /// Whole request, seconds.
     pub planning_time_s: f64,
@@ -847,7 +856,20 @@ impl TampPlanner {
                     out.message = "the goal holds already".into();
                 } else {
                     match self.steps(&sol, &limits, opts.control_rate_hz) {
-                        Ok(steps) => {
+                        Ok(mut steps) => {
+                            // The hand holds nothing but its fingers are closed: the human
+                            // step ended once its effect held, with the object still in the
+                            // fingers (the Tool Hang frame is `Attached` 5 cm before it is
+                            // fully in, and the human lets go later). The first motion would
+                            // drag it against its target (regression: every Tool Hang replan
+                            // after the frame's insertion stopped on "move not reached"), so
+                            // the plan opens the gripper first.
+                            if obs.held.is_none()
+                                && obs.finger_m < grasps::OPEN_FINGER_M - RELEASE_FINGER_MARGIN_M
+                                && steps.first().is_some_and(|s| !s.is_human)
+                            {
+                                steps.insert(0, self.release_step());
+                            }
                             out.steps = steps;
                             out.status = PlanStatus::Solved;
                             out.message = format!(
@@ -888,6 +910,29 @@ impl TampPlanner {
         }
         out.planning_time_s = t0.elapsed().as_secs_f64();
         Ok(out)
+    }
+
+    /// A leading step that opens the gripper where it stands ([`RELEASE_STEP`]: no
+    /// trajectory, `Empty` as its effect; executed as a gate executes `pick`).
+    fn release_step(&self) -> PlanStep {
+        PlanStep {
+            name: RELEASE_STEP.into(),
+            args: Vec::new(),
+            is_human: false,
+            deferred: false,
+            trajectory: None,
+            gripper_after: GripperAfter::Open,
+            effects: vec![PlanLiteral {
+                positive: true,
+                predicate: self
+                    .spelling
+                    .get("empty")
+                    .cloned()
+                    .unwrap_or_else(|| "Empty".into()),
+                args: Vec::new(),
+            }],
+            replan_after: false,
+        }
     }
 
     fn steps(
