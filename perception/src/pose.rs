@@ -250,6 +250,25 @@ pub fn footprint_yaws(
     steps: usize,
     count: usize,
 ) -> Vec<FootprintYaw> {
+    let fc = footprint.centroid;
+    footprint_yaws_placed(footprint, pts, period_rad, steps, count, |yaw| {
+        let (s, c) = yaw.sin_cos();
+        [-(c * fc[0] - s * fc[1]), -(s * fc[0] + c * fc[1])]
+    })
+}
+
+/// [`footprint_yaws`] with the model origin (relative to the cluster's centroid) at each yaw
+/// from `place` instead of the footprint's centroid on the cluster's: a large model's visible
+/// part has its centroid several centimetres off its footprint's (toward the camera), more
+/// than the one-cell shifts reach.
+pub fn footprint_yaws_placed(
+    footprint: &Footprint,
+    pts: &[[f64; 3]],
+    period_rad: f64,
+    steps: usize,
+    count: usize,
+    place: impl Fn(f64) -> [f64; 2],
+) -> Vec<FootprintYaw> {
     if pts.is_empty() || steps == 0 || count == 0 {
         return Vec::new();
     }
@@ -274,14 +293,11 @@ pub fn footprint_yaws(
         }
         inside as f64 / pts.len() as f64 * (covered as f64 / footprint.cell_count as f64).min(1.0)
     };
-    // Every yaw with the footprint's centroid on the cluster's (the model origin where the
-    // rotated centroid lands on it) …
-    let fc = footprint.centroid;
+    // Every yaw with the model origin where `place` puts it …
     let mut best: Vec<FootprintYaw> = (0..steps)
         .map(|k| {
             let yaw = period_rad * k as f64 / steps as f64;
-            let (s, c) = yaw.sin_cos();
-            let o = [-(c * fc[0] - s * fc[1]), -(s * fc[0] + c * fc[1])];
+            let o = place(yaw);
             (score_at(yaw, o), yaw, o)
         })
         .collect();
@@ -591,7 +607,18 @@ pub fn initial_hypotheses(
             let steps = params
                 .footprint_yaw_steps
                 .div_ceil(fold.unwrap_or(1).max(1));
-            let stride = cluster.len().div_ceil(120).max(1);
+            // Models with a thinned coarse target (the coffee machine; Tool Hang's models,
+            // tuned on the plain search, have none).
+            let large = model.coarse_target.is_some();
+            // The covered fraction needs about as many points as the footprint has cells: a
+            // large model's (the coffee machine's 2 000) would otherwise be capped near
+            // 120 / 2 000 at every yaw and leave the score flat.
+            let sample = if large {
+                fp.cell_count.clamp(120, 2000)
+            } else {
+                120
+            };
+            let stride = cluster.len().div_ceil(sample).max(1);
             let pts2: Vec<[f64; 3]> = cluster
                 .iter()
                 .step_by(stride)
@@ -603,8 +630,46 @@ pub fn initial_hypotheses(
                     ]
                 })
                 .collect();
-            for (_, yaw, o) in footprint_yaws(fp, &pts2, period, steps, params.footprint_hypotheses)
-            {
+            let centred = footprint_yaws(fp, &pts2, period, steps, params.footprint_hypotheses);
+            let found = if large {
+                // Large models: also the visible part's centroid (as for the principal-axis
+                // yaws) on the cluster's; the best of both searches, yaws apart.
+                let placed = footprint_yaws_placed(
+                    fp,
+                    &pts2,
+                    period,
+                    steps,
+                    params.footprint_hypotheses,
+                    |yaw| {
+                        let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+                        let seen = visible_centroid(
+                            model,
+                            &rot,
+                            &(on_table - up * model.z_min_m),
+                            camera_world,
+                            params,
+                        );
+                        [-seen.dot(&ex), -seen.dot(&ey)]
+                    },
+                );
+                let mut all: Vec<FootprintYaw> = placed.into_iter().chain(centred).collect();
+                all.sort_by(|a, b| b.0.total_cmp(&a.0));
+                let min_apart = 2.5 * period / steps.max(1) as f64;
+                let mut kept: Vec<FootprintYaw> = Vec::new();
+                for f in all {
+                    let apart = kept.iter().all(|k| {
+                        let d = (f.1 - k.1).rem_euclid(period);
+                        d.min(period - d) >= min_apart
+                    });
+                    if apart && kept.len() < params.footprint_hypotheses {
+                        kept.push(f);
+                    }
+                }
+                kept
+            } else {
+                centred
+            };
+            for (_, yaw, o) in found {
                 let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
                 let center = on_table + ex * o[0] + ey * o[1] + up * (-model.z_min_m);
                 out.push(Isometry3::from_parts(Translation3::from(center), rot));
