@@ -436,3 +436,30 @@ fn bad_constraints_files_name_the_field() {
         other => panic!("{other:?}"),
     }
 }
+
+/// An empty hand with closed fingers (the gate ends a human segment once its effect holds,
+/// before the human lets go: the Tool Hang frame) gets a plan that opens them first; with the
+/// object held, or the fingers open, the plan starts with its first action.
+#[test]
+fn an_empty_hand_with_closed_fingers_is_opened_first() {
+    use tamp_planner::tamp::{GripperAfter, RELEASE_STEP};
+    let planner = TampPlanner::new(None).unwrap();
+    let mut obs = initial(&planner, "square", 3);
+    let open = plan(&planner, "square", &obs, 3);
+    assert_eq!(open.status, PlanStatus::Solved, "{}", open.message);
+    assert_ne!(open.steps[0].name, RELEASE_STEP);
+    obs.finger_m = 0.004;
+    let closed = plan(&planner, "square", &obs, 3);
+    assert_eq!(closed.status, PlanStatus::Solved, "{}", closed.message);
+    let first = &closed.steps[0];
+    assert_eq!(first.name, RELEASE_STEP);
+    assert_eq!(first.gripper_after, GripperAfter::Open);
+    assert!(first.trajectory.is_none() && !first.is_human);
+    assert!(first
+        .effects
+        .iter()
+        .any(|l| l.positive && l.predicate == "Empty"));
+    // The rest is the plan's own actions.
+    assert_eq!(closed.steps.len(), open.steps.len() + 1);
+    assert_eq!(closed.steps[1].name, open.steps[0].name);
+}

@@ -69,6 +69,12 @@ pub const RELEASE_STEP: &str = "release";
 /// plan start with [`RELEASE_STEP`], m.
 pub const RELEASE_FINGER_MARGIN_M: f64 = 0.002;
 
+/// Whether a plan from `obs` starts with [`RELEASE_STEP`]: nothing held, the fingers closed
+/// by more than [`RELEASE_FINGER_MARGIN_M`].
+fn releases_first(obs: &Observation) -> bool {
+    obs.held.is_none() && obs.finger_m < grasps::OPEN_FINGER_M - RELEASE_FINGER_MARGIN_M
+}
+
 /// The observed state of a request, in the robot base frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
@@ -471,7 +477,14 @@ impl TampPlanner {
                 upper: grasps::OPEN_FINGER_M,
             });
         }
-        let finger_m = obs.finger_m.clamp(0.0, grasps::OPEN_FINGER_M);
+        // An empty hand with closed fingers is planned from, and checked, with them open: the
+        // plan starts by opening them (`RELEASE_STEP`). Closed on the object the human just
+        // attached (the Tool Hang frame's grip), the fingers' spheres overlap it by a few mm.
+        let finger_m = if obs.held.is_none() && releases_first(obs) {
+            grasps::OPEN_FINGER_M
+        } else {
+            obs.finger_m.clamp(0.0, grasps::OPEN_FINGER_M)
+        };
         // Objects.
         for (name, pose) in &obs.objects {
             if task.object(name).is_none() {
@@ -864,10 +877,7 @@ impl TampPlanner {
                             // drag it against its target (regression: every Tool Hang replan
                             // after the frame's insertion stopped on "move not reached"), so
                             // the plan opens the gripper first.
-                            if obs.held.is_none()
-                                && obs.finger_m < grasps::OPEN_FINGER_M - RELEASE_FINGER_MARGIN_M
-                                && steps.first().is_some_and(|s| !s.is_human)
-                            {
+                            if releases_first(obs) && steps.first().is_some_and(|s| !s.is_human) {
                                 steps.insert(0, self.release_step());
                             }
                             out.steps = steps;
