@@ -677,19 +677,28 @@ impl Pipeline {
             })
             .collect();
         let mut best_coarse = vec![0.0f64; clusters.len()];
-        let mut best_coarse_model = vec![0.0f64; self.models.len()];
-        for (k, &(ci, mi, _)) in gated.iter().enumerate() {
+        for (k, &(ci, _, _)) in gated.iter().enumerate() {
             if let Some(c) = &coarse[k] {
                 best_coarse[ci] = best_coarse[ci].max(c.best_score());
-                best_coarse_model[mi] = best_coarse_model[mi].max(c.best_score());
             }
         }
         let mut fits: Vec<Option<PoseEstimate>> = vec![None; gated.len()];
         let mut cost = vec![vec![f64::INFINITY; self.models.len()]; clusters.len()];
         for (k, &(ci, mi, cd)) in gated.iter().enumerate() {
             let Some(c) = &coarse[k] else { continue };
+            // The model's best elsewhere counts only from clusters at least half this one's
+            // size: a fragment (the coffee machine's 50-point drip tray) fits perfectly and
+            // must not drop the machine's body cluster whose open lid, touching it, costs
+            // fitness.
+            let n = cluster_pts[ci].len();
+            let best_elsewhere = gated
+                .iter()
+                .zip(&coarse)
+                .filter(|((cj, mj, _), _)| *mj == mi && 2 * cluster_pts[*cj].len() >= n)
+                .filter_map(|(_, c)| c.as_ref().map(CoarseFit::best_score))
+                .fold(0.0f64, f64::max);
             if c.best_score() < best_coarse[ci] - p.association_coarse_margin
-                || c.best_score() < best_coarse_model[mi] - p.association_coarse_margin
+                || c.best_score() < best_elsewhere - p.association_coarse_margin
             {
                 continue;
             }
