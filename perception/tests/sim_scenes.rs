@@ -37,3 +37,30 @@ fn square_nut_and_pegs_are_found_within_l1_on_the_simulators_clouds() {
         }
     }
 }
+
+/// Coffee Broad seeds that failed before commits 89aa0c9 / 18b1ca8: 102 (the machine fitted
+/// half a turn off) and 118 (the machine's body, its open lid touching, dropped for a
+/// fragment that fits perfectly: `missing`). Fails at 3fc667c, passes at 18b1ca8 (0.3 s).
+#[test]
+fn the_coffee_machine_is_found_within_l1_on_broad_scenes_that_once_failed() {
+    let task = hitl_core::task::builtin("coffee_broad").unwrap().unwrap();
+    let models = default_task_models(&task).unwrap();
+    let pipeline =
+        Pipeline::new(models.models(), PipelineParams::default()).with_priors(models.priors());
+    for seed in [102, 118] {
+        let scene = sim_scene::render("coffee_broad", seed);
+        let result = evaluate_task_scene(&pipeline, &models, &scene.task_scene()).unwrap();
+        let machine = result
+            .objects
+            .iter()
+            .find(|o| o.name == "coffee_machine")
+            .expect("the machine is scored");
+        assert!(!machine.occluded, "seed {seed}: {machine:?}");
+        assert_eq!(
+            machine.status,
+            ObjectStatus::Detected,
+            "seed {seed}: {machine:?}"
+        );
+        assert!(machine.within_l1, "seed {seed}: {machine:?}");
+    }
+}
