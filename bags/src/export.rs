@@ -10,6 +10,7 @@
 //! see its docstring and the package README. A pytest exports the same bags with both and
 //! compares them array by array.
 
+use hitl_core::panda::ARM_JOINTS;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -26,15 +27,6 @@ use crate::reader::BagReader;
 pub const MAX_DELTA_POS_M: f64 = 0.05;
 /// End-effector rotation per step that maps to action 1, rad.
 pub const MAX_DELTA_ROT_RAD: f64 = 0.5;
-const ARM_JOINTS: [&str; 7] = [
-    "panda_joint1",
-    "panda_joint2",
-    "panda_joint3",
-    "panda_joint4",
-    "panda_joint5",
-    "panda_joint6",
-    "panda_joint7",
-];
 
 /// Errors of the export (a bag that does not read is skipped, not an error).
 #[derive(Debug, thiserror::Error)]
