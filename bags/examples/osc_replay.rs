@@ -26,17 +26,18 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use bags::constraints::pose_msg;
 use bags::encoder::{EncoderOptions, Topic};
 use bags::recorder::{recorded_topics, TopicSelection};
 use bags::{cdr, msgdef, BagWriter};
 use clap::{Parser, Subcommand};
-use hitl_core::se3::{pose_to_xyz_quat_xyzw, Pose};
+use hitl_core::se3::pose_to_xyz_quat_xyzw;
 use hitl_tamp_msgs::msg::{
     EpisodeEvent, Literal, ObjectState, ObjectStateArray, Segment, TaskState,
 };
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::builtin_interfaces::msg::Time;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::geometry_msgs::msg::{
-    Pose as PoseMsg, PoseStamped, Twist, TwistStamped, Vector3 as Vector3Msg,
+    PoseStamped, Twist, TwistStamped, Vector3 as Vector3Msg,
 };
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::sensor_msgs::msg::{Image, JointState};
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::std_msgs::msg::{Float64MultiArray, Header};
@@ -97,19 +98,6 @@ fn header(ns: u64, frame: &str) -> Header {
         stamp: stamp(ns),
         frame_id: frame.into(),
     }
-}
-
-fn pose_msg(p: &Pose) -> PoseMsg {
-    let (xyz, q) = pose_to_xyz_quat_xyzw(p);
-    let mut m = PoseMsg::default();
-    m.position.x = xyz[0];
-    m.position.y = xyz[1];
-    m.position.z = xyz[2];
-    m.orientation.x = q[0];
-    m.orientation.y = q[1];
-    m.orientation.z = q[2];
-    m.orientation.w = q[3];
-    m
 }
 
 /// `Attached(a, b)` → the message literal.

@@ -230,6 +230,21 @@ struct HumanSegment {
     end_ns: u64,
 }
 
+/// A pose as the `geometry_msgs/Pose` of the recorded topics (the inverse of how the learner
+/// reads them); for writers of test and fixture bags.
+pub fn pose_msg(p: &Pose) -> PoseMsg {
+    let (xyz, q) = pose_to_xyz_quat_xyzw(p);
+    let mut m = PoseMsg::default();
+    m.position.x = xyz[0];
+    m.position.y = xyz[1];
+    m.position.z = xyz[2];
+    m.orientation.x = q[0];
+    m.orientation.y = q[1];
+    m.orientation.z = q[2];
+    m.orientation.w = q[3];
+    m
+}
+
 fn pose_of(p: &PoseMsg) -> Option<Pose> {
     let xyz = [p.position.x, p.position.y, p.position.z];
     let q = [
@@ -564,19 +579,6 @@ pub mod scripted {
                 task_state_literal: false,
             }
         }
-    }
-
-    fn pose_msg(p: &Pose) -> PoseMsg {
-        let (xyz, q) = pose_to_xyz_quat_xyzw(p);
-        let mut m = PoseMsg::default();
-        m.position.x = xyz[0];
-        m.position.y = xyz[1];
-        m.position.z = xyz[2];
-        m.orientation.x = q[0];
-        m.orientation.y = q[1];
-        m.orientation.z = q[2];
-        m.orientation.w = q[3];
-        m
     }
 
     /// The nut's world pose at state `k` of `script`.
