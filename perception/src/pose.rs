@@ -114,25 +114,8 @@ pub fn two_way_residual(
         nf += 1;
     }
     let world_from_model = model_from_world.inverse();
-    let ms = model.model.points.len().div_ceil(800).max(1);
     let (mut rev, mut nr) = (0.0, 0usize);
-    for (p, nrm) in model
-        .model
-        .points
-        .iter()
-        .zip(&model.model.normals)
-        .step_by(ms)
-    {
-        let pv = crate::util::v64(*p);
-        if pv.z - model.z_min_m < params.hidden_below_height_m {
-            continue;
-        }
-        let w = world_from_model * Point3::from(pv);
-        if (world_from_model.rotation * crate::util::v64(*nrm)).dot(&(camera_world - w.coords))
-            <= 0.0
-        {
-            continue;
-        }
+    for w in camera_facing_points(model, &world_from_model, camera_world, params, 800) {
         let (_, d2) = cluster_tree
             .nearest([w.x as f32, w.y as f32, w.z as f32])
             .unwrap_or((0, f32::INFINITY));
@@ -739,6 +722,36 @@ pub fn initial_hypotheses(
     out
 }
 
+/// World positions (at `world_from_model`) of the model points that face the camera and lie
+/// above the table band the plane removal takes away, from about `max_points` evenly strided
+/// model points.
+fn camera_facing_points<'a>(
+    model: &'a PreparedModel,
+    world_from_model: &'a Isometry3<f64>,
+    camera_world: &'a Vector3<f64>,
+    params: &'a PoseParams,
+    max_points: usize,
+) -> impl Iterator<Item = Point3<f64>> + 'a {
+    let stride = model.model.points.len().div_ceil(max_points).max(1);
+    model
+        .model
+        .points
+        .iter()
+        .zip(&model.model.normals)
+        .step_by(stride)
+        .filter_map(move |(p, nrm)| {
+            let pv = crate::util::v64(*p);
+            if pv.z - model.z_min_m < params.hidden_below_height_m {
+                return None;
+            }
+            let w = world_from_model * Point3::from(pv);
+            let facing = (world_from_model.rotation * crate::util::v64(*nrm))
+                .dot(&(camera_world - w.coords))
+                > 0.0;
+            facing.then_some(w)
+        })
+}
+
 /// Mean of the model points (rotated by `rot`, relative to the origin) that face the camera
 /// when the model's origin is at `origin_world` and that lie above the table band the plane
 /// removal takes away; the origin when none do.
@@ -750,24 +763,10 @@ fn visible_centroid(
     params: &PoseParams,
 ) -> Vector3<f64> {
     let (mut sum, mut n) = (Vector3::zeros(), 0usize);
-    let stride = model.model.points.len().div_ceil(1000).max(1);
-    for (p, nrm) in model
-        .model
-        .points
-        .iter()
-        .zip(&model.model.normals)
-        .step_by(stride)
-    {
-        let pv = crate::util::v64(*p);
-        if pv.z - model.z_min_m < params.hidden_below_height_m {
-            continue;
-        }
-        let q = rot * pv;
-        let to_cam = camera_world - (origin_world + q);
-        if (rot * crate::util::v64(*nrm)).dot(&to_cam) > 0.0 {
-            sum += q;
-            n += 1;
-        }
+    let world_from_model = Isometry3::from_parts(Translation3::from(*origin_world), *rot);
+    for w in camera_facing_points(model, &world_from_model, camera_world, params, 1000) {
+        sum += w.coords - origin_world;
+        n += 1;
     }
     if n == 0 {
         Vector3::zeros()
