@@ -333,13 +333,7 @@ mod tests {
             },
             Shape::Sphere { radius_m: 0.025 },
         ];
-        let mut seed = 12345u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = centred_uniform(12345u64);
         for k in 0..60 {
             let shape = others[k % 3];
             let pose = at(
@@ -371,6 +365,16 @@ mod tests {
         );
     }
 
+    /// A seeded generator of numbers uniform in [-0.5, 0.5) (a 64-bit LCG: no dependency).
+    fn centred_uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+    }
+
     #[test]
     fn exact_box_distance_lies_between_the_cover_bound_and_every_inside_point() {
         // Random placements of two boxes: the exact value is at least the sphere cover's
@@ -382,13 +386,7 @@ mod tests {
         )];
         let hb = cuboid(0.02, 0.04, 0.01);
         let cover = ShapeCover::new(&a).unwrap();
-        let mut seed = 777u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = centred_uniform(777u64);
         let (mut apart, mut overlapping) = (0, 0);
         let other = vec![(Pose::identity(), hb)];
         for k in 0..200 {
