@@ -8,8 +8,17 @@
 //! last line printed is one JSON object. `--noise` sets the sim's pose-noise level; the human
 //! sees the true poses (`objects/operator_view`, decision 0007) unless `--human-view
 //! ground_truth` gives it the noisy `objects/ground_truth` instead.
+//!
+//! `--trace SEED` (with one `--task`) runs that seed's `full_teleop` trial alone and prints
+//! what happened: each phase change of the human with the TCP and object positions, what the
+//! sim's contact check stopped (moving part and obstacle, with the fraction of the motion
+//! made), grasps and releases, and the human's debug log. `--failures-only` skips the attach
+//! steps and prints only failed seeds.
 
 use std::time::Instant;
+
+use sim_robot::operator::trial::{observe_view, use_osc};
+use sim_robot::operator::Phase;
 
 use sim_robot::operator::trial::{pre_contact, run_trial_viewing, ObjectView, TrialResult};
 use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator, SUPPORTED_TASKS};
@@ -94,8 +103,94 @@ fn print_line(label: &str, s: &Summary) {
     );
 }
 
+/// Prints the operator's debug log (the trace's phase and stall messages).
+struct TraceLog;
+
+impl log::Log for TraceLog {
+    fn enabled(&self, m: &log::Metadata<'_>) -> bool {
+        m.level() <= log::Level::Debug && m.target().starts_with("sim_robot::operator")
+    }
+    fn log(&self, r: &log::Record<'_>) {
+        if self.enabled(r.metadata()) {
+            println!("    log: {}", r.args());
+        }
+    }
+    fn flush(&self) {}
+}
+
+/// One `full_teleop` trial of `def` with `seed`, traced step by step.
+fn trace(def: &hitl_core::task::TaskDef, model: HumanModel, seed: u64, noise: NoiseLevel) {
+    let _ = log::set_logger(&TraceLog).map(|()| log::set_max_level(log::LevelFilter::Debug));
+    let mut sim =
+        Simulator::new(SimConfig::default(), def.clone(), seed, noise).expect("the task loads");
+    let mut human = ScriptedOperator::new(def.clone(), model, seed).expect("supported");
+    use_osc(&mut sim).expect("the OSC");
+    human.hand_off(NeededAction::FullTeleop, sim.time_s());
+    let mut last_phase = Phase::Idle;
+    let mut last_block = None;
+    let names: Vec<String> = sim
+        .world()
+        .objects()
+        .iter()
+        .map(|o| o.name.clone())
+        .collect();
+    for step in 0..FULL_TELEOP_MAX_STEPS {
+        let obs = observe_view(&sim, ObjectView::Operator).expect("observed");
+        if obs.success {
+            println!("  step {step}: success");
+            return;
+        }
+        let cmd = human.step(&obs);
+        if human.phase() != last_phase {
+            last_phase = human.phase();
+            let p = obs.ee_pose.translation.vector;
+            let z = obs.ee_pose.rotation * nalgebra::Vector3::z();
+            print!(
+                "  step {step}: {last_phase:?}  tcp ({:.3}, {:.3}, {:.3}) z-axis ({:.2}, {:.2}, {:.2})  q {:.2?}",
+                p.x, p.y, p.z, z.x, z.y, z.z, sim.world().q_arm()
+            );
+            for (n, o) in &obs.objects {
+                let t = o.translation.vector;
+                let x = o.rotation * nalgebra::Vector3::x();
+                print!(
+                    "  {n} ({:.3}, {:.3}, {:.3}) x-axis ({:.2}, {:.2}, {:.2})",
+                    t.x, t.y, t.z, x.x, x.y, x.z
+                );
+            }
+            println!("  holds {:?}", obs.holding);
+        }
+        sim.command_twist(&cmd.twist, sim.time_s()).expect("twist");
+        sim.command_gripper(&[cmd.gripper]).expect("gripper");
+        let r = sim.step();
+        let owner = |o: sim_robot::world::Owner| match o.object() {
+            Some(i) => names[i].clone(),
+            None => format!("{o:?}"),
+        };
+        let block = r.arm_blocked_by.map(|(a, b)| (owner(a), owner(b)));
+        if block != last_block {
+            println!(
+                "  step {step}: blocked {block:?} (fraction made {:.3})",
+                r.min_arm_fraction
+            );
+            last_block = block;
+        }
+        if let Some(i) = r.grasped {
+            println!("  step {step}: grasped {}", names[i]);
+        }
+        if let Some(i) = r.released {
+            println!("  step {step}: released {}", names[i]);
+        }
+    }
+    println!(
+        "  failed after {FULL_TELEOP_MAX_STEPS} steps: {:?}",
+        human.stats()
+    );
+}
+
 fn main() {
     let mut trials = 20usize;
+    let mut trace_seed: Option<u64> = None;
+    let mut failures_only = false;
     let mut seed0 = 0u64;
     let mut tasks: Vec<String> = Vec::new();
     let mut noise = NoiseLevel::None;
@@ -106,6 +201,8 @@ fn main() {
             "--trials" => trials = args.next().and_then(|v| v.parse().ok()).unwrap_or(trials),
             "--seed" => seed0 = args.next().and_then(|v| v.parse().ok()).unwrap_or(seed0),
             "--task" => tasks.extend(args.next()),
+            "--trace" => trace_seed = args.next().and_then(|v| v.parse().ok()),
+            "--failures-only" => failures_only = true,
             "--noise" => {
                 noise = args
                     .next()
@@ -149,6 +246,10 @@ fn main() {
             }
         };
         let new_human = |seed: u64| ScriptedOperator::new(def.clone(), model, seed);
+        if let Some(seed) = trace_seed {
+            trace(&def, model, seed, noise);
+            continue;
+        }
         if let Err(e) = new_human(0) {
             println!("  skipped: {e}");
             json_tasks.push(format!("\"{task}\": {{\"supported\": false}}"));
@@ -187,7 +288,7 @@ fn main() {
         }
         // Human attach steps from a pre-contact pose.
         let mut attach_json = Vec::new();
-        for (o, t) in def.attachments() {
+        for (o, t) in def.attachments().into_iter().filter(|_| !failures_only) {
             let mut probe_sim =
                 Simulator::new(SimConfig::default(), def.clone(), seed0, NoiseLevel::None)
                     .expect("the task loads");

@@ -276,6 +276,71 @@ impl std::fmt::Debug for SimWorld {
 
 /// Adds a body's colliders for `shapes` (object-frame poses): with `mass_kg`, that mass shared
 /// in proportion to the parts' volumes, otherwise the uniform density.
+/// How deep two colliders overlap, m (0 when they do not): the least translation that parts
+/// them. Two boxes (most pairs here: the objects' parts, the fixtures, the finger pads) are
+/// checked on all 15 separating axes ([`cuboid_separation`]); other shapes by parry's contact
+/// query.
+pub fn penetration_depth(
+    p1: &rapier3d::math::Pose,
+    s1: &dyn rapier3d::parry::shape::Shape,
+    p2: &rapier3d::math::Pose,
+    s2: &dyn rapier3d::parry::shape::Shape,
+) -> f32 {
+    if let (Some(c1), Some(c2)) = (s1.as_cuboid(), s2.as_cuboid()) {
+        return (-cuboid_separation(p1, c1.half_extents, p2, c2.half_extents)).max(0.0);
+    }
+    match query::contact(p1, s1, p2, s2, 0.0) {
+        Ok(Some(c)) => (-c.dist).max(0.0),
+        _ => 0.0,
+    }
+}
+
+/// The separation of two boxes (poses and half extents) along their best separating axis,
+/// among the 3 + 3 face normals and the 9 edge-pair directions, m: negative when they overlap,
+/// and then minus the depth of the overlap (for convex polyhedra the axes' least overlap is
+/// the least translation that parts them). Positive values are a lower bound on the distance.
+///
+/// Why not parry's `contact_cuboid_cuboid` (parry3d 0.31): for an overlapping pair whose best
+/// face normal's support point of the other box lies outside that face (a tilted rod's tip
+/// sunk into the top edge of a wall, its lowest corner in the bore beside the wall), it
+/// projects that point onto the box's side, finds a positive gap and reports no contact. The
+/// arm's contact check then let Tool Hang's frame sink 3 mm into the stand's column wall, and
+/// the depth then seen at the next pose blocked every motion of the arm, a lift included.
+pub fn cuboid_separation(
+    p1: &rapier3d::math::Pose,
+    h1: Vector,
+    p2: &rapier3d::math::Pose,
+    h2: Vector,
+) -> f32 {
+    use rapier3d::math::Vector as V;
+    let a1 = [p1.rotation * V::X, p1.rotation * V::Y, p1.rotation * V::Z];
+    let a2 = [p2.rotation * V::X, p2.rotation * V::Y, p2.rotation * V::Z];
+    let (e1, e2) = (h1.to_array(), h2.to_array());
+    let d = p2.translation - p1.translation;
+    let sep = |axis: V| -> f32 {
+        let r1: f32 = (0..3).map(|i| e1[i] * axis.dot(a1[i]).abs()).sum();
+        let r2: f32 = (0..3).map(|i| e2[i] * axis.dot(a2[i]).abs()).sum();
+        axis.dot(d).abs() - r1 - r2
+    };
+    let mut best = f32::MIN;
+    for axis in a1.iter().chain(a2.iter()) {
+        best = best.max(sep(*axis));
+    }
+    for u in a1 {
+        for v in a2 {
+            // Any unit axis bounds the separation from below, so the direction of a cross
+            // product of nearly parallel edges (rounding) does no harm; only a null one is
+            // skipped.
+            let c = u.cross(v);
+            let n = c.length();
+            if n > 1e-6 {
+                best = best.max(sep(c / n));
+            }
+        }
+    }
+    best
+}
+
 fn add_parts(
     physics: &mut PhysicsWorld,
     body: RigidBodyHandle,
@@ -715,10 +780,7 @@ impl SimWorld {
                      s1: &dyn rapier3d::parry::shape::Shape,
                      p2: &rapier3d::math::Pose,
                      s2: &dyn rapier3d::parry::shape::Shape| {
-            match query::contact(p1, s1, p2, s2, 0.0) {
-                Ok(Some(c)) => (-c.dist).max(0.0),
-                _ => 0.0,
-            }
+            penetration_depth(p1, s1, p2, s2)
         };
         let check = |obs: &Collider, obs_aabb: &Aabb| -> Option<(Owner, Owner)> {
             let obs_owner = Owner::decode(obs.user_data)?;
@@ -1075,10 +1137,12 @@ impl SimWorld {
                             return false;
                         }
                         let (c1, c2) = (&self.physics.colliders[*ca], &self.physics.colliders[*cb]);
-                        matches!(
-                            query::contact(c1.position(), c1.shape(), c2.position(), c2.shape(), tol),
-                            Ok(Some(ct)) if ct.dist <= tol
-                        )
+                        penetration_depth(c1.position(), c1.shape(), c2.position(), c2.shape())
+                            > 0.0
+                            || matches!(
+                                query::contact(c1.position(), c1.shape(), c2.position(), c2.shape(), tol),
+                                Ok(Some(ct)) if ct.dist <= tol
+                            )
                     })
                 });
                 if touching {

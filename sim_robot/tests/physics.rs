@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use hitl_core::se3::{pose_from_xyz_rpy, Pose};
-use rapier3d::parry::query;
+use sim_robot::world::penetration_depth;
 use sim_robot::Simulator;
 
 /// Deepest penetration between two objects' colliders now, m.
@@ -15,11 +15,8 @@ fn penetration(s: &Simulator, a: usize, b: usize) -> f64 {
     for &ca in &w.objects()[a].colliders {
         for &cb in &w.objects()[b].colliders {
             let (x, y) = (&cs[ca], &cs[cb]);
-            if let Ok(Some(c)) =
-                query::contact(x.position(), x.shape(), y.position(), y.shape(), 0.0)
-            {
-                deepest = deepest.max(-f64::from(c.dist));
-            }
+            let d = penetration_depth(x.position(), x.shape(), y.position(), y.shape());
+            deepest = deepest.max(f64::from(d));
         }
     }
     deepest
@@ -285,4 +282,73 @@ fn the_hand_stops_on_the_table_instead_of_passing_through() {
     // Fingertips 0.009 below the TCP: the TCP stops about that far above the table top.
     let z = s.world().tcp_pose().translation.z;
     assert!(z > 0.8 + 0.006 && z < 0.8 + 0.012, "TCP at {z}");
+}
+
+/// Tool Hang: the arm holding the upright frame by its grip (top down, across the arm) with
+/// the rod's tip 2 cm over the stand's column, off its axis by (`dx`, `dy`) and tilted by
+/// `tilt_rad` about the world x axis.
+fn held_frame_over_column(dx: f64, dy: f64, tilt_rad: f64) -> (Simulator, usize, usize) {
+    let mut s = sim("tool_hang", 0);
+    let frame = s.world().object_index("frame").unwrap();
+    let stand = s.world().object_index("stand").unwrap();
+    let axis = s.world().object_pose(stand) * nalgebra::Point3::new(0.0, 0.045, 0.17);
+    let tilt = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), tilt_rad);
+    // The frame's arm along world −x (towards the robot), the tip 0.17625 below the corner.
+    let rot = tilt
+        * nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            std::f64::consts::PI,
+        );
+    let tip = nalgebra::Vector3::new(axis.x + dx, axis.y + dy, axis.z + 0.02);
+    let corner = tip + rot * nalgebra::Vector3::new(0.0, 0.0, 0.17625);
+    let pose = Pose::from_parts(nalgebra::Translation3::from(corner), rot);
+    let grip = pose * nalgebra::Point3::new(0.0375, 0.0, 0.0);
+    let tcp = top_down([grip.x, grip.y, grip.z], std::f64::consts::FRAC_PI_2);
+    let q = ik(&s, &tcp);
+    s.world_mut().teleport_robot(&q, 0.0127);
+    s.world_mut().set_object_pose(frame, &pose);
+    s.command_gripper(&[1.0]).unwrap();
+    s.world_mut().force_grasp(frame);
+    use_osc(&mut s);
+    (s, frame, stand)
+}
+
+/// Regression (Tool Hang, the frame's rod on the column's rim, 3 mm off): parry's box–box
+/// contact reported no contact for the tilted rod's tip sunk into the top of the column's
+/// wall (its lowest corner in the bore), so the arm's contact check let it sink 3 mm in, and
+/// the depth then seen blocked every motion of the arm, the lift off the rim included. The
+/// rod must stop on the rim within the contact tolerance, and a lift must then be made.
+#[test]
+fn a_held_frame_on_the_column_rim_stops_there_and_lifts_off() {
+    for (dx, dy, tilt) in [
+        (-0.002, 0.0045, 0.03),
+        (0.0, 0.005, -0.05),
+        (0.0045, -0.004, 0.04),
+    ] {
+        let (mut s, frame, stand) = held_frame_over_column(dx, dy, tilt);
+        let tip = |s: &Simulator| {
+            (s.world().object_pose(frame) * nalgebra::Point3::new(0.0, 0.0, -0.17625)).z
+        };
+        let mut deepest: f64 = 0.0;
+        for _ in 0..40 {
+            stream_twist(&mut s, [0.0, 0.0, -0.05, 0.0, 0.0, 0.0], 1);
+            deepest = deepest.max(penetration(&s, frame, stand));
+        }
+        let resting = tip(&s);
+        assert!(
+            resting > 0.97 - 0.003,
+            "({dx}, {dy}, {tilt}): the rod went into the column, tip at z {resting}"
+        );
+        assert!(
+            deepest < 0.0011,
+            "({dx}, {dy}, {tilt}): the rod sank {deepest} m into the stand"
+        );
+        assert!(s.world().held().is_some());
+        stream_twist(&mut s, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0], 10);
+        let lifted = tip(&s) - resting;
+        assert!(
+            lifted > 0.01,
+            "({dx}, {dy}, {tilt}): the lift off the rim was blocked ({lifted} m)"
+        );
+    }
 }
