@@ -44,10 +44,20 @@ pub fn header(stamp: Time, frame_id: &str) -> Header {
     }
 }
 
-/// `joint_states`: [`JOINT_NAMES`], positions and velocities, no efforts.
+/// `joint_states`: [`JOINT_NAMES`] first (the robot's 7 arm and 2 finger joints, in that
+/// order), then the scene's articulated fixtures' joints (the Coffee machine's `lid_hinge`),
+/// positions and velocities, no efforts. Consumers look joints up by name.
 pub fn joint_state_msg(js: &JointState, header: Header) -> sensor_msgs::JointState {
-    let mut m = joint_state_to_msg(header.stamp, &JOINT_NAMES, &js.position, &js.velocity)
-        .expect("9 names, 9 positions, 9 velocities");
+    let mut names: Vec<&str> = JOINT_NAMES.to_vec();
+    let mut position = js.position.to_vec();
+    let mut velocity = js.velocity.to_vec();
+    for j in &js.fixture_joints {
+        names.push(&j.name);
+        position.push(j.position_rad);
+        velocity.push(j.velocity_rad_per_s);
+    }
+    let mut m = joint_state_to_msg(header.stamp, &names, &position, &velocity)
+        .expect("as many names as positions and velocities");
     m.header.frame_id = header.frame_id;
     m
 }
@@ -183,9 +193,23 @@ mod tests {
         let js = JointState {
             position: [0.1; 9],
             velocity: [0.0; 9],
+            fixture_joints: vec![crate::sim::FixtureJoint {
+                name: "lid_hinge".into(),
+                position_rad: 1.2,
+                velocity_rad_per_s: -0.5,
+            }],
         };
         let m = joint_state_msg(&js, header(time_from_s(2.0), "x"));
         assert_eq!(m.name[8], "panda_finger_joint2");
+        // The fixture's joint after the robot's.
+        assert_eq!(
+            (m.name[9].as_str(), m.position[9], m.velocity[9]),
+            ("lid_hinge", 1.2, -0.5)
+        );
+        assert_eq!(
+            (m.name.len(), m.position.len(), m.velocity.len()),
+            (10, 10, 10)
+        );
         assert_eq!((m.header.stamp.sec, m.header.frame_id.as_str()), (2, "x"));
         let o = ObjectReport {
             name: "cube_a".into(),

@@ -24,7 +24,9 @@ use crate::render::{look_at, CameraMount, CameraSpec, DepthNoise, PointCloud, Rg
 use crate::world::{MotionOutcome, PhysicsParams, SimWorld};
 use crate::SimError;
 
-/// The joint names of `joint_states`, in order: the 7 arm joints, then both finger joints.
+/// The robot's joint names, first in `joint_states` and in this order: the 7 arm joints, then
+/// both finger joints. The joints of the scene's articulated fixtures (the Coffee machine's
+/// `lid_hinge`) follow them ([`JointState::fixture_joints`]).
 pub const JOINT_NAMES: [&str; 9] = panda::JOINTS;
 
 /// Simulator configuration.
@@ -126,6 +128,21 @@ pub struct JointState {
     pub position: [f64; 9],
     /// Velocities over the last control period (rad/s; m/s).
     pub velocity: [f64; 9],
+    /// The joints of the scene's articulated objects (the Coffee machine's `lid_hinge`), by
+    /// name: as a ros2_control robot with an articulated fixture would report them after its
+    /// own joints. Empty for a scene without any.
+    pub fixture_joints: Vec<FixtureJoint>,
+}
+
+/// A joint of an articulated object in the scene (not the robot's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FixtureJoint {
+    /// The task's joint name, e.g. `lid_hinge`.
+    pub name: String,
+    /// Position, rad (measured from the link's pose about the joint axis).
+    pub position_rad: f64,
+    /// Velocity over the last control period, rad/s.
+    pub velocity_rad_per_s: f64,
 }
 
 /// An object as the simulator reports it.
@@ -191,6 +208,8 @@ pub struct Simulator {
     controllers: Controllers,
     step: u64,
     velocity: [f64; 9],
+    /// Velocities of the fixtures' joints over the last control period, rad/s, by name.
+    fixture_velocity: BTreeMap<String, f64>,
 }
 
 impl Simulator {
@@ -223,6 +242,7 @@ impl Simulator {
             controllers,
             step: 0,
             velocity: [0.0; 9],
+            fixture_velocity: BTreeMap::new(),
         })
     }
 
@@ -266,6 +286,7 @@ impl Simulator {
         self.noise = noise;
         self.step = 0;
         self.velocity = [0.0; 9];
+        self.fixture_velocity.clear();
         Ok(())
     }
 
@@ -348,6 +369,7 @@ impl Simulator {
         let dt = period / f64::from(self.config.substeps);
         let q_before = *self.world.q_arm();
         let f_before = self.world.finger_m();
+        let joints_before = self.world.joint_positions();
         let mut report = StepReport {
             min_arm_fraction: 1.0,
             ..StepReport::default()
@@ -381,6 +403,16 @@ impl Simulator {
         let fv = (self.world.finger_m() - f_before) / period;
         self.velocity[7] = fv;
         self.velocity[8] = fv;
+        if !joints_before.is_empty() {
+            let after = self.world.joint_positions();
+            self.fixture_velocity = joints_before
+                .into_iter()
+                .filter_map(|(n, before)| {
+                    let v = (after.get(&n)? - before) / period;
+                    Some((n, v))
+                })
+                .collect();
+        }
         report
     }
 
@@ -390,9 +422,20 @@ impl Simulator {
         position[..ARM_DOF].copy_from_slice(self.world.q_arm());
         position[7] = self.world.finger_m();
         position[8] = self.world.finger_m();
+        let fixture_joints = self
+            .world
+            .joint_positions()
+            .into_iter()
+            .map(|(name, position_rad)| FixtureJoint {
+                velocity_rad_per_s: self.fixture_velocity.get(&name).copied().unwrap_or(0.0),
+                name,
+                position_rad,
+            })
+            .collect();
         JointState {
             position,
             velocity: self.velocity,
+            fixture_joints,
         }
     }
 

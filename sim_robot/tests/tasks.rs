@@ -83,3 +83,29 @@ fn coffee_succeeds_with_the_pod_in_the_holder_and_the_lid_closed() {
     let st = s.task_status().unwrap();
     assert!(st.report.success, "{st:?}");
 }
+
+#[test]
+fn joint_state_reports_the_lid_hinge_after_the_robot_joints() {
+    // Square has no articulated fixture: the robot's 9 joints only.
+    assert!(sim("square", 0).joint_state().fixture_joints.is_empty());
+    let mut s = sim("coffee", 2);
+    let js = s.joint_state();
+    assert_eq!(js.fixture_joints.len(), 1);
+    let lid = &js.fixture_joints[0];
+    assert_eq!(lid.name, "lid_hinge");
+    assert_eq!(lid.position_rad, s.world().joint_positions()["lid_hinge"]);
+    assert_eq!(lid.velocity_rad_per_s, 0.0);
+    // Put half-closed, the lid moves in the next step (it falls or swings); its velocity is
+    // the change over the period.
+    assert!(s.world_mut().set_joint_position("lid_hinge", 0.6));
+    let before = s.world().joint_positions()["lid_hinge"];
+    s.step();
+    let after = s.world().joint_positions()["lid_hinge"];
+    let lid = s.joint_state().fixture_joints[0].clone();
+    assert_eq!(lid.position_rad, after);
+    let period_s = 1.0 / s.config().control_rate_hz;
+    assert!(
+        (lid.velocity_rad_per_s - (after - before) / period_s).abs() < 1e-9,
+        "{lid:?}, from {before}"
+    );
+}
