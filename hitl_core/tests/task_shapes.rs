@@ -203,13 +203,33 @@ fn tubes_leave_the_bore_free_and_the_wall_without_gaps() {
             }
         }
     }
-    // The holder's bore holds the pod with at least 0.7 mm all round; the wrench ring's bore
-    // corners are on the 21 mm circle.
+    // The holder's bore holds the pod with at least 0.7 mm all round.
     let holder = coffee.object("coffee_machine").unwrap().tubes[0];
     assert!(holder.inner_radius_m - 0.0243 >= 0.0007 - 1e-12);
+    // The wrench ring's bore (about the 21 mm: its flats within, its corners beyond) threads
+    // over the frame's arm with the hook at its end, a face of its octagon on top, with room
+    // above and below and beside: its flats farther apart than the arm and the hook are tall
+    // (the arm box and the hook box, parts 0 and 2), and than the arm is wide.
     let ring = tool.object("tool").unwrap().tubes[0];
     let ring_corner = ring.inner_radius_m / (std::f64::consts::PI / 8.0).cos();
-    assert!((ring_corner - 0.0105).abs() < 1e-9);
+    assert!(2.0 * ring.inner_radius_m < 0.021 && 2.0 * ring_corner > 0.021);
+    let frame = tool.object("frame").unwrap();
+    let extent = |k: usize| match frame.parts[k] {
+        hitl_core::task::PartDef::Box {
+            half_extents_m: h,
+            xyz,
+            ..
+        } => (xyz[2] - h[2], xyz[2] + h[2], h[1]),
+        _ => panic!("the frame's part {k} is a box"),
+    };
+    let ((arm_bottom, _, arm_half_width), (_, hook_top, _)) = (extent(0), extent(2));
+    let tall = hook_top - arm_bottom;
+    assert!(
+        2.0 * ring.inner_radius_m - tall >= 0.0002,
+        "the ring's bore ({} across) over the arm and hook ({tall} tall)",
+        2.0 * ring.inner_radius_m
+    );
+    assert!(ring.inner_radius_m * (std::f64::consts::PI / 8.0).tan() > arm_half_width);
 }
 
 #[test]
