@@ -215,7 +215,7 @@ fn tubes_leave_the_bore_free_and_the_wall_without_gaps() {
     assert!(2.0 * ring.inner_radius_m < 0.021 && 2.0 * ring_corner > 0.021);
     let frame = tool.object("frame").unwrap();
     let extent = |k: usize| match frame.parts[k] {
-        PartDef::Box {
+        task::PartDef::Box {
             half_extents_m: h,
             xyz,
             ..
