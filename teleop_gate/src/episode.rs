@@ -11,11 +11,26 @@
 //! action's effects hold or the operator says the segment is done → release the operator →
 //! observe and replan. In POLICY mode a policy takes the operator's place (no queue); in
 //! FULL_TELEOP mode there is no planning and the operator does the whole task.
+//!
+//! Two rules keep one operator's commands to one robot:
+//! - **The hand must be empty.** The gate derives the literal `Empty()` ([`EMPTY_PREDICATE`])
+//!   itself: its last gripper command opened the gripper and the measured opening
+//!   ([`Observation::gripper_opening_m`]) is at least [`EpisodeConfig::released_opening_m`]
+//!   (the command alone where the robot reports no fingers). A human `attach` has `Empty` among
+//!   its effects, so its segment ends once the object is attached *and* let go — not while the
+//!   operator still holds it, which would hand the operator to the next robot mid-motion.
+//! - **Gripper take-over.** The operator's gripper command is a level (−1 open … +1 closed) that
+//!   a device keeps sending; right after a hand-off it still says what it said to the previous
+//!   robot (an operator who just let go of robot A's object sends "open" to robot B, which
+//!   holds its object at the hand-off). So, as a MIDI controller's "soft take-over", operator
+//!   gripper commands are ignored after a grant until one agrees with the gripper's state at
+//!   the grant (open or closed, from the gate's last gripper command); from then on they are
+//!   followed. A policy is not subject to it (it is this robot's own).
 
 use crate::safety::{SafetyConfig, SafetyConfigError, SafetyFilter};
 use crate::types::{
     Action, ActionBody, ActionId, Controller, Literal, Mode, Observation, Outcome, Phase, Plan,
-    SegmentKind, Twist,
+    SegmentKind, Twist, EMPTY_PREDICATE,
 };
 use thiserror::Error;
 
@@ -55,6 +70,9 @@ pub struct EpisodeConfig {
     pub gripper_duration_s: f64,
     /// Most plan requests per episode; one more fails the episode (TAMP_FAILURE).
     pub max_plans: u32,
+    /// The hand counts as empty (the derived literal `Empty()`) once the gripper was last
+    /// commanded open and its measured opening is at least this, m.
+    pub released_opening_m: f64,
 }
 
 impl Default for EpisodeConfig {
@@ -69,6 +87,7 @@ impl Default for EpisodeConfig {
             settle_timeout_s: 2.0,
             gripper_duration_s: 0.5,
             max_plans: 10,
+            released_opening_m: 0.07,
         }
     }
 }
@@ -387,6 +406,11 @@ pub struct Episode {
     open_segment: Option<OpenSegment>,
     stats: EpisodeStats,
     report: Option<EpisodeReport>,
+    /// The last gripper command sent to the robot (plan steps and forwarded commands).
+    last_gripper: Option<f64>,
+    /// After a grant to the operator: `Some(closed)` until an operator gripper command on the
+    /// `closed` side (> 0) or open side (≤ 0) arrives (soft take-over).
+    gripper_takeover: Option<bool>,
 }
 
 impl Episode {
@@ -413,6 +437,7 @@ impl Episode {
             ("joint_tolerance_rad", config.joint_tolerance_rad),
             ("settle_timeout_s", config.settle_timeout_s),
             ("gripper_duration_s", config.gripper_duration_s),
+            ("released_opening_m", config.released_opening_m),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(GoalError::BadParameter { name, value });
@@ -434,6 +459,8 @@ impl Episode {
             open_segment: None,
             stats: EpisodeStats::default(),
             report: None,
+            last_gripper: None,
+            gripper_takeover: None,
         })
     }
 
@@ -531,7 +558,7 @@ impl Episode {
             }
             Event::Twist { source, twist, .. } => self.on_twist(source, &twist, t, &mut out),
             Event::Gripper { source, value, .. } => match self.filter.filter_gripper(value) {
-                Ok(v) if self.controlled_by(source) => out.push(Command::SendGripper(v)),
+                Ok(v) if self.controlled_by(source) => self.on_gripper(source, v, &mut out),
                 _ => self.stats.dropped_commands += 1,
             },
             Event::SegmentDone { source, .. } => {
@@ -558,9 +585,41 @@ impl Episode {
         matches!(&self.state, State::Controlling { by, .. } if *by == source)
     }
 
-    fn on_observation(&mut self, obs: Observation, out: &mut Vec<Command>) {
+    /// Forwards a (filtered) gripper command of the controlling `source`, unless an operator
+    /// take-over is pending and the command disagrees with the gripper's state at the grant.
+    fn on_gripper(&mut self, source: Source, value: f64, out: &mut Vec<Command>) {
+        if source == Source::Operator {
+            if let Some(closed) = self.gripper_takeover {
+                if (value > 0.0) != closed {
+                    self.stats.dropped_commands += 1;
+                    return;
+                }
+                self.gripper_takeover = None;
+            }
+        }
+        self.last_gripper = Some(value);
+        out.push(Command::SendGripper(value));
+    }
+
+    /// Whether the hand is empty by the last gripper command and the measured opening.
+    fn hand_released(&self, obs: &Observation) -> bool {
+        let opened = obs
+            .gripper_opening_m
+            .map(|o| o >= self.config.released_opening_m);
+        match self.last_gripper {
+            Some(g) => g <= 0.0 && opened.unwrap_or(true),
+            None => opened.unwrap_or(false),
+        }
+    }
+
+    fn on_observation(&mut self, mut obs: Observation, out: &mut Vec<Command>) {
         if obs.time_s < self.last_obs_s && self.last_obs.is_some() {
             return; // out of order: keep the newer one
+        }
+        let empty = Literal::new(EMPTY_PREDICATE, &[]);
+        obs.literals.retain(|l| *l != empty);
+        if self.hand_released(&obs) {
+            obs.literals.push(empty);
         }
         self.last_obs_s = obs.time_s;
         let goal_now = obs.goal_satisfied;
@@ -743,6 +802,10 @@ impl Episode {
         self.switch_to(Controller::Osc, out);
         out.push(Command::SendTwist(Twist::ZERO));
         self.filter.reset();
+        self.gripper_takeover = match by {
+            Source::Operator => self.last_gripper.map(|g| g > 0.0),
+            Source::Policy => None,
+        };
         self.open(kind, action.id(), out);
         self.state = State::Controlling {
             action,
@@ -919,7 +982,9 @@ impl Episode {
         });
         if reached {
             if let Some(g) = gripper_after {
-                out.push(Command::SendGripper(g.clamp(-1.0, 1.0)));
+                let g = g.clamp(-1.0, 1.0);
+                self.last_gripper = Some(g);
+                out.push(Command::SendGripper(g));
                 *gripper_since_s = Some(now);
             } else {
                 let (actions, next) = (std::mem::take(actions), *index + 1);

@@ -55,5 +55,5 @@ pub use episode::{
 pub use safety::{Rejection, SafetyConfig, SafetyConfigError, SafetyFilter, WorkspaceBox};
 pub use types::{
     Action, ActionBody, ActionId, Controller, Literal, Mode, Observation, Outcome, Phase, Plan,
-    SegmentKind, TrajectoryPoint, Twist,
+    SegmentKind, TrajectoryPoint, Twist, EMPTY_PREDICATE,
 };

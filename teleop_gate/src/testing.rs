@@ -142,6 +142,8 @@ impl FakeRobot {
             ee_position_m: self.ee_position_m,
             literals: self.literals.clone(),
             goal_satisfied: self.goal_satisfied(),
+            // The double's fingers move at once: fully open (0.08 m) or closed on something.
+            gripper_opening_m: Some(if self.gripper <= 0.0 { 0.08 } else { 0.03 }),
         })
     }
 

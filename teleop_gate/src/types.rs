@@ -155,7 +155,16 @@ pub struct Observation {
     pub literals: Vec<Literal>,
     /// Whether the task goal holds now.
     pub goal_satisfied: bool,
+    /// Measured gripper opening (the two fingers together), metres; `None` when the robot
+    /// does not report its fingers. With the last gripper command it decides the derived
+    /// literal [`EMPTY_PREDICATE`] (see [`crate::Episode`]).
+    pub gripper_opening_m: Option<f64>,
 }
+
+/// The predicate of the literal `Empty()` (the hand holds nothing), which the gate derives
+/// itself from its last gripper command and the measured finger opening: the human `attach`
+/// ends with it among its effects, so a human segment ends once the operator has let go.
+pub const EMPTY_PREDICATE: &str = "Empty";
 
 impl Observation {
     /// True when every literal of `effects` holds in this observation.

@@ -691,3 +691,176 @@ fn cancel_during_tamp_holds_the_measured_joints() {
     assert_eq!(h.robot.joints_rad, measured, "the arm stays where it was");
     assert!(h.queue.releases.is_empty());
 }
+
+/// A Square-like plan whose human `attach` has the domain's `Empty` among its effects, and a
+/// goal the attach alone does not satisfy (as the Tool Hang frame insertion), so the segment
+/// ends on the effects and the gate replans (here: the planner then fails, which ends it).
+fn attach_then_more() -> Harness {
+    let mut plan = square_like_plan(JOINTS);
+    if let Some(a) = plan.actions.last_mut() {
+        *a = human_action(
+            "attach",
+            &["nut", "peg"],
+            vec![attached(), Literal::new("Empty", &[])],
+        );
+    }
+    let mut h = harness(
+        Mode::Human,
+        vec![
+            PlanResponse::Plan(plan),
+            PlanResponse::Fail("replan".into()),
+        ],
+        config(),
+    );
+    h.robot.goal = vec![attached(), lid_on()];
+    h
+}
+
+fn grippers(h: &Harness) -> Vec<(f64, f64)> {
+    h.robot
+        .log
+        .iter()
+        .filter_map(|(t, c)| match c {
+            RobotCall::Gripper(g) => Some((*t, *g)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn human_attach_ends_only_once_the_operator_lets_go() {
+    // Regression: the Tool Hang frame's `Attached` holds while the operator still holds it;
+    // the gate ended the segment there and handed the operator to the next robot mid-motion.
+    let mut h = attach_then_more();
+    let mut op = operator(vec![PEG]);
+    let mut release_at_s = None;
+    let report = h
+        .run(30.0, &mut |t, r, p| {
+            let mut ev = op.input(t, r, p);
+            if p == Phase::Human {
+                let at_peg = r.literals.contains(&attached());
+                // Hold on for a second at the peg, then open.
+                let t_release = *release_at_s.get_or_insert(f64::INFINITY);
+                if at_peg && t_release.is_infinite() {
+                    release_at_s = Some(t + 1.0);
+                }
+                let value = if t >= release_at_s.unwrap_or(f64::INFINITY) {
+                    -1.0
+                } else {
+                    1.0
+                };
+                ev.push(Event::Gripper {
+                    time_s: t,
+                    source: Source::Operator,
+                    value,
+                });
+            }
+            ev
+        })
+        .expect("ends");
+    assert_eq!(report.outcome, Outcome::TampFailure, "{}", report.message);
+    let t_release = release_at_s.expect("the operator reached the peg");
+    let end = h
+        .segments
+        .iter()
+        .find_map(|c| match c {
+            Command::SegmentEnd {
+                kind: SegmentKind::Human,
+                time_s,
+                completed,
+                ..
+            } => Some((*time_s, *completed)),
+            _ => None,
+        })
+        .expect("a human segment ended");
+    assert!(end.1, "the attach is complete");
+    assert!(
+        end.0 >= t_release,
+        "the segment ended at {} s, before the operator let go at {t_release} s",
+        end.0
+    );
+    assert!(end.0 < t_release + 0.2, "ended late: {} s", end.0);
+    assert_eq!(h.queue.release_demos, vec![true]);
+    assert_eq!(report.stats.plans_requested, 2, "replanned after the attach");
+}
+
+#[test]
+fn an_operator_gripper_command_left_from_the_previous_robot_is_not_applied() {
+    // The operator just let go on another robot: its device still says "open" when this
+    // robot, holding the nut since its pick, is granted. Soft take-over: ignored until the
+    // operator's command agrees (closed); then followed.
+    let mut h = attach_then_more();
+    let mut granted_at_s = None;
+    let report = h
+        .run(30.0, &mut |t, r, p| {
+            if p != Phase::Human {
+                return Vec::new();
+            }
+            let t0 = *granted_at_s.get_or_insert(t);
+            let value = match t - t0 {
+                dt if dt < 0.3 => -1.0, // left over from the previous robot
+                dt if dt < 0.6 => 1.0,  // the operator takes over
+                _ => -1.0,              // and lets go
+            };
+            let _ = r;
+            vec![Event::Gripper {
+                time_s: t,
+                source: Source::Operator,
+                value,
+            }]
+        })
+        .expect("ends");
+    let t0 = granted_at_s.expect("granted");
+    let after_grant: Vec<(f64, f64)> = grippers(&h)
+        .into_iter()
+        .filter(|(t, _)| *t >= t0)
+        .collect();
+    let first = after_grant.first().copied().expect("commands were forwarded");
+    assert_eq!(first.1, 1.0, "the left-over open was applied: {after_grant:?}");
+    assert!(first.0 >= t0 + 0.29, "{after_grant:?}");
+    assert!(
+        after_grant.iter().any(|(t, g)| *g == -1.0 && *t >= t0 + 0.6),
+        "the operator's later open was not followed: {after_grant:?}"
+    );
+    assert!(report.stats.dropped_commands >= 5, "{:?}", report.stats);
+    // Nut never dropped on the way in: no open command between the pick and the take-over.
+    let pick_close = grippers(&h)
+        .iter()
+        .position(|(_, g)| *g == 1.0)
+        .expect("the pick closed the gripper");
+    assert!(grippers(&h)[pick_close..]
+        .iter()
+        .take_while(|(t, _)| *t < t0 + 0.6)
+        .all(|(_, g)| *g == 1.0));
+}
+
+#[test]
+fn a_policy_is_not_subject_to_the_operator_take_over() {
+    let mut h = attach_then_more();
+    h.episode = Episode::new(
+        EpisodeGoal {
+            task: "square".into(),
+            mode: Mode::Policy,
+            time_limit_s: 60.0,
+        },
+        config(),
+        0.0,
+    )
+    .expect("valid goal");
+    let mut policy_at_s = None;
+    h.run(30.0, &mut |t, _, p| {
+        if p != Phase::Policy {
+            return Vec::new();
+        }
+        policy_at_s.get_or_insert(t);
+        vec![Event::Gripper {
+            time_s: t,
+            source: Source::Policy,
+            value: -1.0,
+        }]
+    })
+    .expect("ends");
+    let t0 = policy_at_s.expect("the policy ran");
+    let first = grippers(&h).into_iter().find(|(t, _)| *t >= t0);
+    assert_eq!(first.map(|(_, g)| g), Some(-1.0));
+}

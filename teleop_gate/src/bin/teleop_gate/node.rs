@@ -26,7 +26,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use hitl_core::panda::ARM_JOINTS;
+use hitl_core::panda::{ARM_JOINTS, JOINTS};
+
+/// The two finger joints of `joint_states` (their sum is the gripper opening).
+const FINGER_JOINTS: [&str; 2] = [JOINTS[7], JOINTS[8]];
 use hitl_core::se3::Pose;
 use hitl_ros::config::{NodeConfig, NodeSpec};
 use hitl_ros::convert::{joint_positions_from_msg, pose_from_msg};
@@ -92,8 +95,8 @@ fn spec() -> NodeSpec {
         ParamDecl::string("observation_source", "ground_truth")
             .one_of(&["ground_truth", "estimated"])
             .describe("objects topic the planner state comes from: objects/<observation_source>"),
-        ParamDecl::string_array("observable_predicates", &["Attached"])
-            .describe("predicates task_state reports; a human action's effects with these predicates are watched"),
+        ParamDecl::string_array("observable_predicates", &["Attached", "Empty"])
+            .describe("a human action's effects with these predicates are watched: Attached from task_state, Empty derived by the gate (see released_opening_m)"),
         ParamDecl::integer("noise_level", 0)
             .range_i64(0, 2)
             .describe("reset noise level: 0 none, 1 L1 (5 mm / 5 deg), 2 L2 (10 mm / 10 deg)"),
@@ -149,6 +152,10 @@ fn spec() -> NodeSpec {
             .units("s")
             .range_f64(0.01, 10.0)
             .describe("time given to a planned gripper step"),
+        ParamDecl::double("released_opening_m", 0.07)
+            .units("m")
+            .range_f64(0.001, 0.2)
+            .describe("the hand counts as empty (literal Empty) once last commanded open and the fingers (panda_finger_joint1 + 2 of joint_states) are this far apart; the command alone when joint_states has no fingers"),
         ParamDecl::integer("max_plans", 10)
             .range_i64(1, 1000)
             .describe("plan requests per episode; one more is a TAMP_FAILURE"),
@@ -193,6 +200,7 @@ fn episode_config(p: &Params) -> Result<EpisodeConfig> {
         settle_timeout_s: p.f64("settle_timeout_s")?,
         gripper_duration_s: p.f64("gripper_duration_s")?,
         max_plans: u32::try_from(p.i64("max_plans")?)?,
+        released_opening_m: p.f64("released_opening_m")?,
     })
 }
 
@@ -853,6 +861,12 @@ impl Gate {
                 .filter_map(conv::literal_from_msg)
                 .collect(),
             goal_satisfied: task.success,
+            gripper_opening_m: self
+                .sensed
+                .joint_state
+                .as_ref()
+                .and_then(|m| joint_positions_from_msg(m, &FINGER_JOINTS).ok())
+                .map(|f| f.iter().sum()),
         })
     }
 
