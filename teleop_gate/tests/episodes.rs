@@ -781,7 +781,10 @@ fn human_attach_ends_only_once_the_operator_lets_go() {
     );
     assert!(end.0 < t_release + 0.2, "ended late: {} s", end.0);
     assert_eq!(h.queue.release_demos, vec![true]);
-    assert_eq!(report.stats.plans_requested, 2, "replanned after the attach");
+    assert_eq!(
+        report.stats.plans_requested, 2,
+        "replanned after the attach"
+    );
 }
 
 #[test]
@@ -811,15 +814,20 @@ fn an_operator_gripper_command_left_from_the_previous_robot_is_not_applied() {
         })
         .expect("ends");
     let t0 = granted_at_s.expect("granted");
-    let after_grant: Vec<(f64, f64)> = grippers(&h)
-        .into_iter()
-        .filter(|(t, _)| *t >= t0)
-        .collect();
-    let first = after_grant.first().copied().expect("commands were forwarded");
-    assert_eq!(first.1, 1.0, "the left-over open was applied: {after_grant:?}");
+    let after_grant: Vec<(f64, f64)> = grippers(&h).into_iter().filter(|(t, _)| *t >= t0).collect();
+    let first = after_grant
+        .first()
+        .copied()
+        .expect("commands were forwarded");
+    assert_eq!(
+        first.1, 1.0,
+        "the left-over open was applied: {after_grant:?}"
+    );
     assert!(first.0 >= t0 + 0.29, "{after_grant:?}");
     assert!(
-        after_grant.iter().any(|(t, g)| *g == -1.0 && *t >= t0 + 0.6),
+        after_grant
+            .iter()
+            .any(|(t, g)| *g == -1.0 && *t >= t0 + 0.6),
         "the operator's later open was not followed: {after_grant:?}"
     );
     assert!(report.stats.dropped_commands >= 5, "{:?}", report.stats);
