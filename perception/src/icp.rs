@@ -43,6 +43,14 @@ pub struct IcpParams {
     /// Use at most this many source points (a regular stride), for the iterations and for
     /// `fitness`; 0 = all.
     pub max_source_points: usize,
+    /// With a viewpoint, when a source point's nearest target point faces away from it: the
+    /// pair is made with the nearest target point that faces it if that one is at most this
+    /// much farther (metres), else dropped. Near the answer a back face nearest is depth noise
+    /// through a thin wall (a 3 mm wall of Tool Hang's stand column: dropping those pairs
+    /// keeps only the points measured in front of the wall, which pulls the model toward the
+    /// camera); far from it, it means the guess is wrong there and the pair is best left out
+    /// (0: always dropped).
+    pub back_face_slack_m: f64,
 }
 
 impl Default for IcpParams {
@@ -57,6 +65,7 @@ impl Default for IcpParams {
             convergence_rotation_rad: 1e-5,
             inlier_distance_m: 0.004,
             max_source_points: 0,
+            back_face_slack_m: 0.004,
         }
     }
 }
@@ -157,18 +166,32 @@ pub fn icp(
         for p in &sample {
             let pt = t * nalgebra::Point3::from(*p);
             let q32 = [pt.x as f32, pt.y as f32, pt.z as f32];
-            if let Some((j, d2)) = target.tree.nearest_within(q32, md2) {
+            let found = target.tree.nearest_within(q32, md2).and_then(|(j, d2)| {
+                let Some(e) = eye else { return Some((j, d2)) };
+                let faces = |j: usize| {
+                    let (p, n) = (target.points[j], target.normals[j]);
+                    f64::from(n[0]) * (e.x - f64::from(p[0]))
+                        + f64::from(n[1]) * (e.y - f64::from(p[1]))
+                        + f64::from(n[2]) * (e.z - f64::from(p[2]))
+                        > 0.0
+                };
+                if faces(j) {
+                    return Some((j, d2));
+                }
+                let d = f64::from(d2).sqrt();
+                let reach = d + params.back_face_slack_m;
+                let reach2 = ((reach * reach) as f32).min(md2);
+                (d <= params.back_face_slack_m)
+                    .then(|| target.tree.nearest_within_where(q32, reach2, faces))
+                    .flatten()
+            });
+            if let Some((j, d2)) = found {
                 let q = crate::util::v64(target.points[j]);
                 let n = if use_normals {
                     crate::util::v64(target.normals[j])
                 } else {
                     Vector3::zeros()
                 };
-                if let Some(e) = eye {
-                    if n.dot(&(e.coords - q)) <= 0.0 {
-                        continue;
-                    }
-                }
                 sq += f64::from(d2);
                 pairs.push((pt.coords, q, n));
             }
@@ -214,6 +237,28 @@ pub fn icp(
     })
 }
 
+/// The nearest target point to `q` within `max_dist2` (m²) whose normal faces `eye` (target
+/// frame; any point when `eye` is `None` or the target has no normals): what [`score`] counts
+/// as an inlier, so a point measured a little behind a thin wall's front face (nearer its back
+/// face) still counts when it is within the inlier distance of the front face.
+pub(crate) fn nearest_facing(
+    target: &IcpTarget,
+    q: [f32; 3],
+    max_dist2: f32,
+    eye: Option<&nalgebra::Point3<f64>>,
+) -> Option<(usize, f32)> {
+    match eye {
+        Some(e) if target.normals.len() == target.points.len() => {
+            let e = [e.x as f32, e.y as f32, e.z as f32];
+            target.tree.nearest_within_where(q, max_dist2, |j| {
+                let (p, n) = (target.points[j], target.normals[j]);
+                n[0] * (e[0] - p[0]) + n[1] * (e[1] - p[1]) + n[2] * (e[2] - p[2]) > 0.0
+            })
+        }
+        _ => target.tree.nearest_within(q, max_dist2),
+    }
+}
+
 /// Fitness and inlier RMSE of `source` against `target` under `transform`.
 pub(crate) fn score(
     src: &[Vector3<f64>],
@@ -227,16 +272,12 @@ pub(crate) fn score(
     let (mut n_in, mut sq) = (0usize, 0.0f64);
     for p in src {
         let pt = transform * nalgebra::Point3::from(*p);
-        if let Some((j, d2)) = target
-            .tree
-            .nearest_within([pt.x as f32, pt.y as f32, pt.z as f32], d2max)
-        {
-            if let (Some(e), Some(n)) = (eye, target.normals.get(j)) {
-                if crate::util::v64(*n).dot(&(e.coords - crate::util::v64(target.points[j]))) <= 0.0
-                {
-                    continue;
-                }
-            }
+        if let Some((_, d2)) = nearest_facing(
+            target,
+            [pt.x as f32, pt.y as f32, pt.z as f32],
+            d2max,
+            eye.as_ref(),
+        ) {
             n_in += 1;
             sq += f64::from(d2);
         }
@@ -360,6 +401,39 @@ mod tests {
                 "{method:?} {r:?}"
             );
         }
+    }
+
+    #[test]
+    fn depth_noise_through_a_thin_wall_does_not_pull_the_fit_toward_the_camera() {
+        // A 3 mm wall (Tool Hang's stand column) seen face-on from +x, its front face measured
+        // with 1.5 mm of depth noise: some points land behind the wall's middle, nearer its
+        // back face. Dropping those pairs (no slack) leaves the points measured in front and
+        // moves the fit toward the camera; pairing them with the front face does not.
+        let wall = ObjectModel::cuboid("wall", [0.0015, 0.03, 0.03], [0; 3], 0.001);
+        let target = IcpTarget::new(wall.points.clone(), wall.normals.clone());
+        let mut rng = crate::util::Rng::new(11);
+        let src: Vec<[f32; 3]> = (0..600)
+            .map(|_| {
+                let (y, z) = (rng.range(-0.028, 0.028), rng.range(-0.028, 0.028));
+                [0.0015 + 0.0015 * rng.normal(), y, z].map(|v| v as f32)
+            })
+            .collect();
+        let eye = Some(Vector3::new(1.0, 0.0, 0.0));
+        let shift = |slack_m: f64| {
+            let params = IcpParams {
+                back_face_slack_m: slack_m,
+                ..IcpParams::default()
+            };
+            let r = icp(&src, &target, &Isometry3::identity(), &params, eye).unwrap();
+            // Target-from-source: the source moved by +x means the model sits at −x of it.
+            -r.transform.translation.vector.x
+        };
+        let (dropped, paired) = (shift(0.0), shift(0.004));
+        assert!(
+            paired.abs() < 2e-4,
+            "paired with the front face: {paired} m"
+        );
+        assert!(dropped > 4e-4, "back-face pairs dropped: {dropped} m");
     }
 
     #[test]

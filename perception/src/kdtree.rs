@@ -60,6 +60,18 @@ impl KdTree {
     /// the one splitting plane, which matters when `q` is far from the points (the coarse ICP's
     /// first iterations, 1–3 cm off a dense model).
     pub fn nearest_within(&self, q: [f32; 3], max_dist2: f32) -> Option<(usize, f32)> {
+        self.nearest_within_where(q, max_dist2, |_| true)
+    }
+
+    /// [`nearest_within`](Self::nearest_within) among the points for which `accept` (given
+    /// the index into the slice the tree was built from) is true: ICP's nearest model point
+    /// that faces the camera, where the nearest of all may be the back face of a thin wall.
+    pub fn nearest_within_where(
+        &self,
+        q: [f32; 3],
+        max_dist2: f32,
+        accept: impl Fn(usize) -> bool,
+    ) -> Option<(usize, f32)> {
         if self.nodes.is_empty() {
             return None;
         }
@@ -94,7 +106,7 @@ impl KdTree {
                 Node::Leaf { start, end } => {
                     for k in start..end {
                         let d = dist2(self.points[k as usize], q);
-                        if d < best_d {
+                        if d < best_d && accept(self.indices[k as usize] as usize) {
                             best_k = k;
                             best_d = d;
                         }
@@ -230,6 +242,32 @@ mod tests {
             assert_eq!(d, bd);
             assert!(i == bi || dist2(pts[i], q) == bd);
         }
+    }
+
+    #[test]
+    fn filtered_nearest_matches_brute_force_over_the_accepted_points() {
+        let pts = random_points(2000, 5);
+        let tree = KdTree::build(&pts);
+        // Accept one point in three; a bound that some queries cannot meet.
+        let accept = |i: usize| i.is_multiple_of(3);
+        let (mut found, mut none) = (0, 0);
+        for q in random_points(300, 6) {
+            let want = pts
+                .iter()
+                .enumerate()
+                .filter(|(i, p)| accept(*i) && dist2(**p, q) < 0.03 * 0.03)
+                .map(|(i, p)| (i, dist2(*p, q)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let got = tree.nearest_within_where(q, 0.03 * 0.03, accept);
+            assert_eq!(got.map(|g| g.1), want.map(|w| w.1));
+            if let Some((i, _)) = got {
+                assert!(accept(i));
+                found += 1;
+            } else {
+                none += 1;
+            }
+        }
+        assert!(found > 50 && none > 5, "{found} found, {none} none");
     }
 
     #[test]
