@@ -501,9 +501,82 @@ pub fn init_logging(log: &LogConfig) {
     for (target, level) in &log.logger_levels {
         builder.filter_module(target, level.to_level_filter());
     }
+    // ros2-client's service wrapper warns on every request from a client that sends no
+    // related_sample_identity (rustdds clients, ours included) and then uses the sample's
+    // own identity, which is the right fallback.
+    builder.filter_module("ros2_client::service::wrappers", log::LevelFilter::Error);
     builder
         .target(env_logger::Target::Stderr)
         .format_timestamp_millis();
+    let inner = builder.build();
+    let max = inner.filter();
     // A second call (tests, or a binary that calls it twice) keeps the first logger.
-    let _ = builder.try_init();
+    if log::set_boxed_logger(Box::new(QuietLogger { inner })).is_ok() {
+        log::set_max_level(max);
+    }
+}
+
+/// env_logger without ros2-client's benign "not known to node" errors: its
+/// `get_subscription_count` / `get_publisher_count` log an ERROR on every call until a remote
+/// reader or writer has matched (they then return 0, the right answer), which a node that
+/// skips work nobody subscribes to (the simulator's cameras) calls every control step.
+struct QuietLogger {
+    inner: env_logger::Logger,
+}
+
+/// Whether `record` is one of ros2-client's benign count errors (see [`QuietLogger`]).
+fn is_benign_count_error(record: &log::Record<'_>) -> bool {
+    if record.level() != log::Level::Error || record.target() != "ros2_client::node" {
+        return false;
+    }
+    let text = record.args().to_string();
+    (text.starts_with("get_subscription_count:") || text.starts_with("get_publisher_count:"))
+        && text.ends_with("not known to node.")
+}
+
+impl log::Log for QuietLogger {
+    fn enabled(&self, metadata: &log::Metadata<'_>) -> bool {
+        self.inner.enabled(metadata)
+    }
+
+    fn log(&self, record: &log::Record<'_>) {
+        if self.inner.matches(record) && !is_benign_count_error(record) {
+            self.inner.log(record);
+        }
+    }
+
+    fn flush(&self) {
+        self.inner.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_benign_count_error;
+
+    fn record_matches(level: log::Level, target: &str, text: &str) -> bool {
+        is_benign_count_error(
+            &log::Record::builder()
+                .level(level)
+                .target(target)
+                .args(format_args!("{text}"))
+                .build(),
+        )
+    }
+
+    #[test]
+    fn only_ros2_clients_count_errors_are_dropped() {
+        let text = "get_subscription_count: Publisher GUID {0112fa69} not known to node.";
+        assert!(record_matches(log::Level::Error, "ros2_client::node", text));
+        let text = "get_publisher_count: Subscriber GUID {01} not known to node.";
+        assert!(record_matches(log::Level::Error, "ros2_client::node", text));
+        // Anything else from the same target, or the same text elsewhere, is kept.
+        assert!(!record_matches(
+            log::Level::Error,
+            "ros2_client::node",
+            "wait_for_reader requires a running Spinner"
+        ));
+        assert!(!record_matches(log::Level::Error, "sim_robot::node", text));
+        assert!(!record_matches(log::Level::Warn, "ros2_client::node", text));
+    }
 }
