@@ -799,6 +799,7 @@ impl TampPlanner {
                 q: scene.q0,
                 pre: None,
                 assumes_gone: Vec::new(),
+                assumes_moved: Vec::new(),
             })),
         );
         for o in &task.objects {
@@ -826,6 +827,7 @@ impl TampPlanner {
                             pose: scene.poses[&o.name],
                             entry: None,
                             observed: true,
+                            target_at: None,
                         })),
                     );
                 }
@@ -892,6 +894,10 @@ impl TampPlanner {
                                     ""
                                 }
                             );
+                            for note in &ev.notes {
+                                out.message.push_str("; ");
+                                out.message.push_str(note);
+                            }
                             out.solution = Some(sol);
                         }
                         Err(e) => {

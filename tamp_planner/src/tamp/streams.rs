@@ -121,6 +121,10 @@ pub struct PoseValue {
     pub entry: Option<usize>,
     /// Whether it is the observed pose (the object is there now).
     pub observed: bool,
+    /// For a pre-attach pose relative to a target that a human action of the plan attaches
+    /// first (the Tool Hang frame): that target and the nominal attached pose
+    /// ([`Streams::nominal`]) this pose is relative to.
+    pub target_at: Option<(String, Pose)>,
 }
 
 /// An arm configuration, with the pre-grasp it is approached from (grasp and place
@@ -136,6 +140,10 @@ pub struct ConfValue {
     /// moves first, [`Streams::moved_first`]): only reachable after that action (the motion
     /// into it, checked against the whole scene, fails before it).
     pub assumes_gone: Vec<String>,
+    /// Objects this configuration assumes at other poses than observed: a hand-off onto a
+    /// target that a human action of the plan attaches first, at the nominal attached pose
+    /// it is relative to ([`PoseValue::target_at`]); only reached after that action.
+    pub assumes_moved: Vec<(String, Pose)>,
 }
 
 /// How a trajectory segment is checked.
@@ -161,6 +169,9 @@ pub struct Segment {
     /// Objects left out of the scene it was checked in (from a configuration that assumes
     /// them moved away, [`ConfValue::assumes_gone`]).
     pub assumes_gone: Vec<String>,
+    /// Objects at other poses than observed in the scene it was checked in (a motion into a
+    /// configuration that assumes them there, [`ConfValue::assumes_moved`]).
+    pub assumes_moved: Vec<(String, Pose)>,
 }
 
 /// A trajectory: its segments, and what is held.
@@ -206,6 +217,9 @@ fn hash_str(s: &str) -> u64 {
     })
 }
 
+/// Objects at other poses than observed, with those poses (base frame).
+pub type Moved = Vec<(String, Pose)>;
+
 /// The streams of one request.
 pub(crate) struct Streams<'a> {
     pub task: &'a TaskDef,
@@ -218,6 +232,9 @@ pub(crate) struct Streams<'a> {
     next_id: u64,
     held_worlds: HashMap<u64, Arc<CollisionWorld>>,
     without_worlds: HashMap<String, Arc<CollisionWorld>>,
+    /// Held worlds with objects moved ([`Streams::held_world_moved`]): grasp id, the moved
+    /// objects and the world.
+    moved_worlds: Vec<(u64, Moved, Arc<CollisionWorld>)>,
     grasp_cache: HashMap<String, Vec<(Pose, f64)>>,
     open_config: Vec<f64>,
     /// Calls and failures per stream.
@@ -234,14 +251,40 @@ pub(crate) struct Streams<'a> {
     pub moved_first: HashMap<String, Vec<String>>,
     /// The order of each object's constraint entries (computed on first use).
     entry_orders: HashMap<String, Vec<usize>>,
-    /// Per object of [`Streams::nominal`] whose list [`Streams::prune_nominal`] cut: every
-    /// nominal attached pose (base frame) and whether a later hand-off onto it is reachable.
+    /// Per object of [`Streams::nominal`] whose own hand-off turns [`Streams::prune_nominal`]
+    /// cut: every nominal attached pose (base frame) and whether the object may be handed
+    /// over at that turn.
     nominal_usable: HashMap<String, (Vec<Pose>, Vec<bool>)>,
+    /// Per object, default entries that [`Streams::prune_nominal`] found a hand-off for,
+    /// tried first.
+    preferred_entries: HashMap<String, Vec<usize>>,
+    /// The hand-off configurations [`Streams::prune_nominal`] found, per (object, default
+    /// entry): the object's pose there, the grasp (TCP in the object frame) and the
+    /// configuration (the first
+    /// `pre-attach-kinematics` call on that entry returns it).
+    probed_handoffs: HashMap<(String, usize), (Pose, Pose, ArmConfig)>,
+    /// Remarks for the plan's message (e.g. a hand-off that may need another replan).
+    pub notes: Vec<String>,
+}
+
+/// A hand-off of an attach target itself found by [`Streams::prune_nominal`].
+#[derive(Debug, Clone)]
+struct OwnHandoff {
+    entry: usize,
+    /// The object's pose at the hand-off (base frame).
+    pre: Pose,
+    /// The grasp, TCP in the object frame.
+    grasp: Pose,
+    q: ArmConfig,
 }
 
 /// Entries of a dependent object's constraints tried per nominal attached pose of its
 /// target by [`Streams::prune_nominal`] (in the planner's own entry order).
 const NOMINAL_PROBE_ENTRIES: usize = 8;
+
+/// Entries of an attach target's own default constraints (the Tool Hang frame) tried per
+/// nominal pose by [`Streams::prune_nominal`] (in the planner's entry order).
+const OWN_PROBE_ENTRIES: usize = 12;
 
 impl<'a> Streams<'a> {
     pub fn new(
@@ -267,6 +310,7 @@ impl<'a> Streams<'a> {
             next_id: 1,
             held_worlds: HashMap::new(),
             without_worlds: HashMap::new(),
+            moved_worlds: Vec::new(),
             grasp_cache: HashMap::new(),
             open_config,
             counts: std::collections::BTreeMap::new(),
@@ -276,20 +320,35 @@ impl<'a> Streams<'a> {
             entry_orders: HashMap::new(),
             moved_first: HashMap::new(),
             nominal_usable: HashMap::new(),
+            preferred_entries: HashMap::new(),
+            probed_handoffs: HashMap::new(),
+            notes: Vec::new(),
         }
     }
 
     /// Keeps, of each target's nominal attached poses ([`Streams::nominal`]: the Tool Hang
-    /// frame in the stand at its four quarter turns), those where the hand-off of an object
-    /// attached to it later (the tool) has a collision-free IK solution with the target at
-    /// that pose (up to [`NOMINAL_PROBE_ENTRIES`] entries tried each); the target's own
-    /// default entries are then only those handing it over at a kept turn
-    /// ([`Streams::entry_index`]). The human inserts the object at the turn it is handed
-    /// over at, and the replan after that attach starts from there: with the frame's arm
-    /// pointing at or away from the robot no tool hand-off is reachable, so a plan that
-    /// handed the frame over that way could never be finished (regression: the fleet
-    /// harness's Tool Hang replans after the frame insertion all failed). Nothing is cut
-    /// when no pose or every pose passes, or the constraints are learned.
+    /// frame in the stand at its four quarter turns), the turns where both hand-offs can be
+    /// found: the target's own (the frame handed over above the stand at that turn, up to
+    /// [`OWN_PROBE_ENTRIES`] of its default entries tried) and that of an object attached to
+    /// it later (the tool, with the frame in the stand at that turn, up to
+    /// [`NOMINAL_PROBE_ENTRIES`] entries tried), each with every check of
+    /// `pre-attach-kinematics`. The target's own default entries are then only those handing
+    /// it over at a kept turn ([`Streams::entry_index`]), the one the probe found first.
+    ///
+    /// The human inserts the object at the turn it is handed over at, and the replan after
+    /// that attach starts from there: with the frame's arm pointing at or away from the robot
+    /// no tool hand-off is reachable, so a plan that handed the frame over that way could
+    /// never be finished (regression: the fleet harness's Tool Hang replans after the frame
+    /// insertion all failed). With the stand moved and turned (Tool Hang Broad) the frame's
+    /// own hand-off is often out of reach at some of the turns the tool allows (regression:
+    /// pruning by the tool alone left only such turns in a third of the seeds, and every
+    /// frame hand-off then failed). When no turn passes both, the target is handed over at
+    /// the turns with a reachable own hand-off, the dependents' provisional hand-offs are
+    /// planned against the turns where theirs is found, and the plan says that the replan
+    /// after the target's attach may find none ([`Streams::notes`]); when no own hand-off is
+    /// found, both use the turns the dependents allow. Nothing is cut where every turn or
+    /// none passes, or the constraints are learned. The probe's hand-offs are tried first
+    /// and the first `pre-attach-kinematics` call on one returns its configuration.
     pub fn prune_nominal(&mut self) {
         if !self.constraints.is_default() {
             return;
@@ -307,71 +366,192 @@ impl<'a> Streams<'a> {
             let Some(t_id) = self.scene.world.object_id(&t) else {
                 continue;
             };
-            let mut usable = vec![false; list.len()];
-            for (k, pose) in list.iter().enumerate() {
-                let mut world = self.scene.world.clone();
-                if world.set_object_pose(t_id, *pose).is_err() {
-                    continue;
+            // Per turn, a dependent and its entry whose hand-off is found.
+            let dependent_found: Vec<Option<(String, usize)>> = (0..list.len())
+                .map(|k| {
+                    let mut world = self.scene.world.clone();
+                    world.set_object_pose(t_id, list[k]).ok()?;
+                    dependents.iter().find_map(|d| {
+                        self.dependent_handoff_found(d, &t, &world, &list[k], k)
+                            .map(|i| (d.clone(), i))
+                    })
+                })
+                .collect();
+            let dependent_ok: Vec<bool> = dependent_found.iter().map(Option::is_some).collect();
+            // The target's own hand-off, first where the dependent's is found; elsewhere only
+            // when none of those has one.
+            let mut own: Vec<Option<OwnHandoff>> = vec![None; list.len()];
+            let has_own = self.own_handoff_order(&t).is_some();
+            if has_own {
+                for k in (0..list.len()).filter(|&k| dependent_ok[k]) {
+                    own[k] = self.own_handoff_found(&t, &list, k);
                 }
-                'dep: for d in &dependents {
-                    let Some(ac) = self.constraints.for_pair(d, &t) else {
-                        continue;
-                    };
-                    let mut order: Vec<usize> = (0..ac.entries.len()).collect();
-                    let centroid = self.task.object(d).map_or_else(Vector3::zeros, |o| {
-                        centroid(&o.shapes_at(&self.scene.joints))
-                    });
-                    order.sort_by_cached_key(|&i| {
-                        let e = &ac.entries[i];
-                        let approach = e.attach_grasp.inverse().rotation * Vector3::z();
-                        let off = (e.attach_grasp.inverse().translation.vector - centroid).norm();
-                        (
-                            approach.amax() < 1.0 - 1e-6,
-                            (off / CENTROID_BIN_M).floor() as i64,
-                        )
-                    });
-                    for &i in order.iter().take(NOMINAL_PROBE_ENTRIES) {
-                        let e = &ac.entries[i];
-                        let g = GraspValue {
-                            id: 0,
-                            object: d.clone(),
-                            tcp_t_obj: e.attach_grasp,
-                            finger_m: e.finger_m,
-                            entry: Some(i),
-                        };
-                        let Some(w) = held_world(self.task, &world, &self.scene.joints, &g) else {
-                            continue;
-                        };
-                        let tcp = pose * e.pre_attach * e.attach_grasp.inverse();
-                        if self
-                            .ik(
-                                &w,
-                                e.finger_m,
-                                &tcp,
-                                &self.scene.q0,
-                                self.seed ^ hash_str(&format!("probe/{t}/{k}/{i}")),
-                                None,
-                                HANDOFF_LIMIT_MARGIN_RAD,
-                            )
-                            .is_some()
-                        {
-                            usable[k] = true;
-                            break 'dep;
-                        }
+                if own.iter().all(Option::is_none) {
+                    for k in (0..list.len()).filter(|&k| !dependent_ok[k]) {
+                        own[k] = self.own_handoff_found(&t, &list, k);
                     }
                 }
             }
-            if usable.iter().any(|u| *u) && !usable.iter().all(|u| *u) {
+            let own_ok: Vec<bool> = own.iter().map(|o| !has_own || o.is_some()).collect();
+            let both: Vec<bool> = own_ok
+                .iter()
+                .zip(&dependent_ok)
+                .map(|(a, b)| *a && *b)
+                .collect();
+            // Which turns the target itself is handed over at, and which the dependents'
+            // (provisional) hand-offs are planned against.
+            let (own_turns, dependent_turns) = if both.iter().any(|u| *u) {
+                (both.clone(), both)
+            } else if own_ok.iter().any(|u| *u) {
+                self.notes.push(format!(
+                    "no hand-off of {} was found against {t} at the turns where {t} itself can be handed over; the plan after {t}'s attach is provisional and its replan may find none",
+                    dependents.join(", ")
+                ));
+                (own_ok, dependent_ok)
+            } else {
+                (dependent_ok.clone(), dependent_ok)
+            };
+            for (k, found) in dependent_found.into_iter().enumerate() {
+                if let (Some((d, i)), true) = (found, dependent_turns[k]) {
+                    let first = self.preferred_entries.entry(d).or_default();
+                    if !first.contains(&i) {
+                        first.push(i);
+                    }
+                }
+            }
+            for (k, h) in own.into_iter().enumerate() {
+                if let (Some(h), true) = (h, own_turns[k]) {
+                    self.preferred_entries
+                        .entry(t.clone())
+                        .or_default()
+                        .push(h.entry);
+                    self.probed_handoffs
+                        .insert((t.clone(), h.entry), (h.pre, h.grasp, h.q));
+                }
+            }
+            let cuts = |u: &[bool]| u.iter().any(|x| *x) && !u.iter().all(|x| *x);
+            if cuts(&dependent_turns) {
                 let kept = list
                     .iter()
-                    .zip(&usable)
+                    .zip(&dependent_turns)
                     .filter(|(_, u)| **u)
                     .map(|(p, _)| *p)
                     .collect();
                 self.nominal.insert(t.clone(), kept);
-                self.nominal_usable.insert(t, (list, usable));
+            }
+            if cuts(&own_turns) {
+                self.nominal_usable.insert(t, (list, own_turns));
             }
         }
+    }
+
+    /// The first of `d`'s default entries (in the planner's order, up to
+    /// [`NOMINAL_PROBE_ENTRIES`] tried) whose hand-off onto `t` has a configuration (every
+    /// check of `pre-attach-kinematics`) with `t` at its `k`-th nominal pose `pose` in
+    /// `world`.
+    fn dependent_handoff_found(
+        &self,
+        d: &str,
+        t: &str,
+        world: &CollisionWorld,
+        pose: &Pose,
+        k: usize,
+    ) -> Option<usize> {
+        let ac = self.constraints.for_pair(d, t)?;
+        self.entry_order(d, ac.entries.len())
+            .into_iter()
+            .take(NOMINAL_PROBE_ENTRIES)
+            .find(|&i| {
+                let e = &ac.entries[i];
+                let g = GraspValue {
+                    id: 0,
+                    object: d.to_string(),
+                    tcp_t_obj: e.attach_grasp,
+                    finger_m: e.finger_m,
+                    entry: Some(i),
+                };
+                held_world(self.task, world, &self.scene.joints, &g).is_some_and(|w| {
+                    self.handoff_conf(
+                        &w,
+                        d,
+                        t,
+                        &g,
+                        &(pose * e.pre_attach),
+                        self.seed ^ hash_str(&format!("probe/{t}/{k}/{i}")),
+                    )
+                    .is_some()
+                })
+            })
+    }
+
+    /// `t`'s default entries in the planner's order (before any pruning), when `t` has
+    /// default constraints onto a target with an observed pose.
+    fn own_handoff_order(&self, t: &str) -> Option<Vec<usize>> {
+        let ac = self.constraints.for_object(t)?;
+        self.scene
+            .poses
+            .contains_key(&ac.target)
+            .then(|| self.entry_order(t, ac.entries.len()))
+    }
+
+    /// The first of `t`'s default entries (in the planner's order, up to
+    /// [`OWN_PROBE_ENTRIES`] tried) that hands it over at the turn of its `k`-th nominal pose
+    /// (of `list`) with a configuration passing every check of `pre-attach-kinematics`.
+    fn own_handoff_found(&self, t: &str, list: &[Pose], k: usize) -> Option<OwnHandoff> {
+        let ac = self.constraints.for_object(t)?;
+        let target = *self.scene.poses.get(&ac.target)?;
+        let order: Vec<usize> = self
+            .own_handoff_order(t)?
+            .into_iter()
+            .filter(|&i| self.nominal_turn(t, i, list) == Some(k))
+            .collect();
+        let grasps: Vec<Pose> = order.iter().map(|&i| ac.entries[i].attach_grasp).collect();
+        round_robin_by_approach(&order, &grasps)
+            .into_iter()
+            .take(OWN_PROBE_ENTRIES)
+            .find_map(|i| {
+                let e = &ac.entries[i];
+                let g = GraspValue {
+                    id: 0,
+                    object: t.to_string(),
+                    tcp_t_obj: e.attach_grasp,
+                    finger_m: e.finger_m,
+                    entry: Some(i),
+                };
+                let w = held_world(self.task, &self.scene.world, &self.scene.joints, &g)?;
+                let pre = target * e.pre_attach;
+                let q = self.handoff_conf(
+                    &w,
+                    t,
+                    &ac.target,
+                    &g,
+                    &pre,
+                    self.seed ^ hash_str(&format!("own-probe/{t}/{i}")),
+                )?;
+                Some(OwnHandoff {
+                    entry: i,
+                    pre,
+                    grasp: e.attach_grasp,
+                    q,
+                })
+            })
+    }
+
+    /// The index in `list` (`object`'s nominal attached poses) of the turn that `object`'s
+    /// default entry `entry` hands it over at: the nominal pose nearest in rotation to the
+    /// entry's pre-attach pose.
+    fn nominal_turn(&self, object: &str, entry: usize, list: &[Pose]) -> Option<usize> {
+        let ac = self.constraints.for_object(object)?;
+        let target = self.scene.poses.get(&ac.target)?;
+        let rot = (target * ac.entries.get(entry)?.pre_attach).rotation;
+        list.iter()
+            .enumerate()
+            .min_by(|a, b| {
+                a.1.rotation
+                    .angle_to(&rot)
+                    .total_cmp(&b.1.rotation.angle_to(&rot))
+            })
+            .map(|(k, _)| k)
     }
 
     /// Whether `object`'s default entry `entry` hands it over at a turn that
@@ -380,21 +560,8 @@ impl<'a> Streams<'a> {
         let Some((list, usable)) = self.nominal_usable.get(object) else {
             return true;
         };
-        let Some(ac) = self.constraints.for_object(object) else {
-            return true;
-        };
-        let Some(target) = self.scene.poses.get(&ac.target) else {
-            return true;
-        };
-        let rot = (target * ac.entries[entry].pre_attach).rotation;
-        list.iter()
-            .zip(usable)
-            .min_by(|a, b| {
-                a.0.rotation
-                    .angle_to(&rot)
-                    .total_cmp(&b.0.rotation.angle_to(&rot))
-            })
-            .is_none_or(|(_, u)| *u)
+        self.nominal_turn(object, entry, list)
+            .is_none_or(|k| usable[k])
     }
 
     fn id(&mut self) -> u64 {
@@ -496,6 +663,28 @@ impl<'a> Streams<'a> {
         Some(w)
     }
 
+    /// [`Streams::held_world`] with the objects of `moved` at those poses (cached).
+    fn held_world_moved(
+        &mut self,
+        g: &GraspValue,
+        moved: &[(String, Pose)],
+    ) -> Option<Arc<CollisionWorld>> {
+        let held = self.held_world(g)?;
+        if moved.is_empty() {
+            return Some(held);
+        }
+        if let Some((_, _, w)) = self
+            .moved_worlds
+            .iter()
+            .find(|(id, m, _)| *id == g.id && m.as_slice() == moved)
+        {
+            return Some(w.clone());
+        }
+        let w = Arc::new(world_moved(&held, moved)?);
+        self.moved_worlds.push((g.id, moved.to_vec(), w.clone()));
+        Some(w)
+    }
+
     fn value<'v>(&'v self, r: &ObjRef<'v, Value>) -> Option<&'v Value> {
         match r {
             ObjRef::Value(v) => Some(v),
@@ -593,6 +782,22 @@ impl<'a> Streams<'a> {
         if let Some(order) = self.entry_orders.get(object) {
             return order.get(call_index as usize).copied();
         }
+        let mut order = self.entry_order(object, n);
+        if self.constraints.is_default() {
+            order.retain(|&i| self.hands_over_usably(object, i));
+            // The hand-offs the probe found first (stable: in the order above).
+            if let Some(first) = self.preferred_entries.get(object) {
+                order.sort_by_key(|i| !first.contains(i));
+            }
+        }
+        let out = order.get(call_index as usize).copied();
+        self.entry_orders.insert(object.to_string(), order);
+        out
+    }
+
+    /// `object`'s `n` constraint entries in the order of [`Streams::entry_index`], before
+    /// the turns [`Streams::prune_nominal`] cut are left out.
+    fn entry_order(&self, object: &str, n: usize) -> Vec<usize> {
         let mut order = self.permutation(&format!("entries/{object}"), n);
         if self.constraints.is_default() {
             if let Some(ac) = self.constraints.for_object(object) {
@@ -627,13 +832,10 @@ impl<'a> Streams<'a> {
                         )
                     };
                     order.sort_by_cached_key(|&i| key(i));
-                    order.retain(|&i| self.hands_over_usably(object, i));
                 }
             }
         }
-        let out = order.get(call_index as usize).copied();
-        self.entry_orders.insert(object.to_string(), order);
-        out
+        order
     }
 
     /// Whether the open hand, grasping `object` with `tcp_t_obj` where it is observed, meets
@@ -724,11 +926,13 @@ impl<'a> Streams<'a> {
         let pre = ac.entries[e].pre_attach;
         let k = (call.call_index % turns) as usize;
         let target = self.target_pose(t, &pre, &ac.entries[e].attach_grasp, k)?;
+        let nominal = self.nominal.get(t).is_some_and(|l| !l.is_empty());
         Some(vec![Value::Pose(Arc::new(PoseValue {
             object: o.to_string(),
             pose: target * pre,
             entry: Some(e),
             observed: false,
+            target_at: nominal.then(|| (t.to_string(), target)),
         }))])
     }
 
@@ -762,6 +966,7 @@ impl<'a> Streams<'a> {
                     pose,
                     entry: None,
                     observed: false,
+                    target_at: None,
                 }))]);
             }
         }
@@ -913,6 +1118,7 @@ impl<'a> Streams<'a> {
             q,
             pre: Some(pre?),
             assumes_gone,
+            assumes_moved: Vec::new(),
         }))])
     }
 
@@ -951,34 +1157,78 @@ impl<'a> Streams<'a> {
                 return None;
             }
         }
-        let world = self.held_world(&g)?;
-        let tcp = p.pose * g.tcp_t_obj.inverse();
+        let o = Self::body(&call.inputs[0])?;
+        let t = Self::body(&call.inputs[3])?;
+        // The first call on an entry whose hand-off the probe found returns that.
+        if let (Some(a), Some(b), 0) = (g.entry, p.entry, call.call_index) {
+            if let Some((pre, grasp, q)) = self.probed_handoffs.get(&(o.to_string(), a)) {
+                let same = |x: &Pose, y: &Pose| {
+                    let d = hitl_core::se3::pose_distance(x, y);
+                    d.position_m < 1e-9 && d.angle_rad < 1e-9
+                };
+                if a == b
+                    && same(pre, &p.pose)
+                    && same(grasp, &g.tcp_t_obj)
+                    && p.target_at.is_none()
+                {
+                    let q = *q;
+                    return Some(vec![Value::Conf(Arc::new(ConfValue {
+                        q,
+                        pre: None,
+                        assumes_gone: Vec::new(),
+                        assumes_moved: Vec::new(),
+                    }))]);
+                }
+            }
+        }
+        // Onto a target that a human action attaches first, the hand-off is reached after
+        // that action: against the target at the nominal pose it is relative to, not where
+        // it is now (regression: a Tool Hang Broad frame lying on the table under the tool's
+        // hand-off blocked every one of them, and the plan ran out of time).
+        let moved: Vec<(String, Pose)> = p.target_at.iter().cloned().collect();
+        let world = self.held_world_moved(&g, &moved)?;
+        let q = self.handoff_conf(&world, o, t, &g, &p.pose, call.seed)?;
+        Some(vec![Value::Conf(Arc::new(ConfValue {
+            q,
+            pre: None,
+            assumes_gone: Vec::new(),
+            assumes_moved: moved,
+        }))])
+    }
+
+    /// A hand-off configuration holding `o` with `g` at `pre` (base frame) before its attach
+    /// onto `t`, in `world` (with `o` held): IK within [`HANDOFF_LIMIT_MARGIN_RAD`] of the
+    /// limits, [`HANDOFF_SELF_CLEARANCE_M`] of self-clearance, and the human's motion to the
+    /// attached pose reachable from it ([`Streams::descent_reachable`]).
+    fn handoff_conf(
+        &self,
+        world: &CollisionWorld,
+        o: &str,
+        t: &str,
+        g: &GraspValue,
+        pre: &Pose,
+        seed: u64,
+    ) -> Option<ArmConfig> {
+        let tcp = pre * g.tcp_t_obj.inverse();
         // The operator takes over here and moves the hand by end-effector twists: a
         // configuration at a joint limit would stop the arm in some directions, and the human
         // step would fail for reasons the human cannot see (regression: Square hand-offs with
         // joint 2 within 0.003 rad of its limit were blocked on every try).
         let self_world = CollisionWorld::new(self.motion.robot.clone());
-        let o = Self::body(&call.inputs[0])?;
-        let t = Self::body(&call.inputs[3])?;
-        let descent = self.handoff_descent(o, t, &p.pose, &g.tcp_t_obj);
-        let q = self.ik_accepting(
-            &world,
+        let descent = self.handoff_descent(o, t, pre, &g.tcp_t_obj);
+        self.ik_accepting(
+            world,
             g.finger_m,
             &tcp,
             &self.scene.q0,
-            call.seed,
+            seed,
             None,
             HANDOFF_LIMIT_MARGIN_RAD,
             |q| {
                 self_clear_for_handoff(self.motion, &self_world, q, g.finger_m)
-                    && self.descent_reachable(&self_world, g.finger_m, q, &descent, call.seed)
+                    && self.descent_reachable(&self_world, g.finger_m, q, &descent, seed)
             },
-        )?;
-        Some(vec![Value::Conf(Arc::new(ConfValue {
-            q,
-            pre: None,
-            assumes_gone: Vec::new(),
-        }))])
+        )
     }
 
     /// The TCP poses along the human's motion from the hand-off `pre` (the object's pose,
@@ -1119,6 +1369,7 @@ impl<'a> Streams<'a> {
                 path: vec![q1.q, pre],
                 kind: SegmentKind::Free,
                 assumes_gone: Vec::new(),
+                assumes_moved: Vec::new(),
             });
         }
         let path = if self.placements.is_empty() {
@@ -1131,12 +1382,14 @@ impl<'a> Streams<'a> {
             path,
             kind: SegmentKind::Free,
             assumes_gone: Vec::new(),
+            assumes_moved: Vec::new(),
         });
         if let Some(pre) = q2.pre {
             segments.push(Segment {
                 path: vec![pre, q2.q],
                 kind: SegmentKind::Free,
                 assumes_gone: Vec::new(),
+                assumes_moved: Vec::new(),
             });
         }
         Some(vec![Value::Traj(Arc::new(TrajValue {
@@ -1155,16 +1408,15 @@ impl<'a> Streams<'a> {
         let start = q1.pre.unwrap_or(q1.q);
         let goal = q2.pre.unwrap_or(q2.q);
         let mut segments = Vec::new();
-        // From a pick that assumes objects moved away, the lift and the carry leave them out.
+        // From a pick that assumes objects moved away, the lift and the carry leave them out;
+        // into a hand-off that assumes a target at its nominal attached pose (reached after
+        // the human attaches it, and this object is held from before until then), the whole
+        // motion has it there.
         let gone = q1.assumes_gone.clone();
-        let (held_from, without_from) = if gone.is_empty() {
-            (held.clone(), without.clone())
-        } else {
-            (
-                Arc::new(world_minus(&held, &gone)?),
-                Arc::new(world_minus(&without, &gone)?),
-            )
-        };
+        let mut moved = q1.assumes_moved.clone();
+        moved.extend(q2.assumes_moved.iter().cloned());
+        let held_from = world_variant(&held, &moved, &gone)?;
+        let without_from = world_variant(&without, &moved, &gone)?;
         if let Some(pre) = q1.pre {
             let mut lift_checker = self.checker(&without_from, g.finger_m);
             if !segment_valid(&mut lift_checker, &q1.q, &pre, RECHECK_RESOLUTION_RAD, true) {
@@ -1174,10 +1426,12 @@ impl<'a> Streams<'a> {
                 path: vec![q1.q, pre],
                 kind: SegmentKind::Lift,
                 assumes_gone: gone.clone(),
+                assumes_moved: moved.clone(),
             });
         }
+        let without_to = world_variant(&without, &moved, &[])?;
         if let Some(pre) = q2.pre {
-            let mut lift_checker = self.checker(&without, g.finger_m);
+            let mut lift_checker = self.checker(&without_to, g.finger_m);
             if !segment_valid(&mut lift_checker, &pre, &q2.q, RECHECK_RESOLUTION_RAD, true) {
                 return None;
             }
@@ -1192,12 +1446,14 @@ impl<'a> Streams<'a> {
             path,
             kind: SegmentKind::Holding,
             assumes_gone: gone,
+            assumes_moved: moved.clone(),
         });
         if let Some(pre) = q2.pre {
             segments.push(Segment {
                 path: vec![pre, q2.q],
                 kind: SegmentKind::Lift,
                 assumes_gone: Vec::new(),
+                assumes_moved: moved,
             });
         }
         Some(vec![Value::Traj(Arc::new(TrajValue {
@@ -1215,17 +1471,13 @@ impl<'a> Streams<'a> {
             let ok = match (&s.kind, &t.held) {
                 (SegmentKind::Free, _) => path_ok(&mut self.checker(&free, OPEN_FINGER_M), &s.path),
                 (SegmentKind::Holding, Some(g)) => {
-                    let mut w = self.held_world(g)?;
-                    if !s.assumes_gone.is_empty() {
-                        w = Arc::new(world_minus(&w, &s.assumes_gone)?);
-                    }
+                    let held = self.held_world(g)?;
+                    let w = world_variant(&held, &s.assumes_moved, &s.assumes_gone)?;
                     path_ok(&mut self.checker(&w, g.finger_m), &s.path)
                 }
                 (SegmentKind::Lift, Some(g)) => {
-                    let mut w = self.world_without(&g.object);
-                    if !s.assumes_gone.is_empty() {
-                        w = Arc::new(world_minus(&w, &s.assumes_gone)?);
-                    }
+                    let without = self.world_without(&g.object);
+                    let w = world_variant(&without, &s.assumes_moved, &s.assumes_gone)?;
                     path_ok(&mut self.checker(&w, g.finger_m), &s.path)
                 }
                 (_, None) => false,
@@ -1236,6 +1488,35 @@ impl<'a> Streams<'a> {
         }
         Some(vec![])
     }
+}
+
+/// `world` with the objects of `moved` (those it has) at those poses.
+fn world_moved(world: &CollisionWorld, moved: &[(String, Pose)]) -> Option<CollisionWorld> {
+    let mut w = world.clone();
+    for (name, pose) in moved {
+        if let Some(id) = w.object_id(name) {
+            w.set_object_pose(id, *pose).ok()?;
+        }
+    }
+    Some(w)
+}
+
+/// `world` with the objects of `moved` at those poses and without those of `gone` that
+/// `moved` does not place (gone from where they are observed, but known to be there).
+fn world_variant(
+    world: &Arc<CollisionWorld>,
+    moved: &[(String, Pose)],
+    gone: &[String],
+) -> Option<Arc<CollisionWorld>> {
+    let gone: Vec<String> = gone
+        .iter()
+        .filter(|g| !moved.iter().any(|(m, _)| m == *g))
+        .cloned()
+        .collect();
+    if moved.is_empty() && gone.is_empty() {
+        return Some(world.clone());
+    }
+    Some(Arc::new(world_minus(&world_moved(world, moved)?, &gone)?))
 }
 
 /// `world` without the objects named in `gone` (those it has).
@@ -1374,6 +1655,34 @@ pub fn self_clear_for_handoff(
         .distance(&full, &mut scratch)
         .is_ok_and(|d| d.distance_m >= HANDOFF_SELF_CLEARANCE_M)
 }
+
+/// `items` (each with its grasp, TCP in the object frame, in `grasps`) reordered round robin
+/// over their approach directions in the object frame: the first of each direction (in the
+/// order of their first appearance), then the second of each, and so on. The grasps along
+/// one direction tend to succeed or fail together (the Tool Hang frame's straight grip
+/// grasps at some turns of Broad's stand, the first 28 in the planner's order), so a probe
+/// of a few entries tries every direction first.
+fn round_robin_by_approach(items: &[usize], grasps: &[Pose]) -> Vec<usize> {
+    let mut groups: Vec<(Vector3<f64>, Vec<usize>)> = Vec::new();
+    for (&i, g) in items.iter().zip(grasps) {
+        let approach = g.inverse().rotation * Vector3::z();
+        match groups
+            .iter_mut()
+            .find(|(a, _)| a.dot(&approach) > APPROACH_GROUP_COS)
+        {
+            Some((_, list)) => list.push(i),
+            None => groups.push((approach, vec![i])),
+        }
+    }
+    let longest = groups.iter().map(|(_, l)| l.len()).max().unwrap_or(0);
+    (0..longest)
+        .flat_map(|r| groups.iter().filter_map(move |(_, l)| l.get(r).copied()))
+        .collect()
+}
+
+/// Cosine above which two approach directions count as one for [`round_robin_by_approach`]
+/// (about 8°).
+const APPROACH_GROUP_COS: f64 = 0.99;
 
 /// Whether every joint of `q` is at least `margin_rad` inside `bounds`.
 fn within_margin(
