@@ -328,12 +328,14 @@ impl<'a> Streams<'a> {
 
     /// Keeps, of each target's nominal attached poses ([`Streams::nominal`]: the Tool Hang
     /// frame in the stand at its four quarter turns), the turns where both hand-offs can be
-    /// found: the target's own (the frame handed over above the stand at that turn, up to
-    /// [`OWN_PROBE_ENTRIES`] of its default entries tried) and that of an object attached to
-    /// it later (the tool, with the frame in the stand at that turn, up to
-    /// [`NOMINAL_PROBE_ENTRIES`] entries tried), each with every check of
-    /// `pre-attach-kinematics`. The target's own default entries are then only those handing
-    /// it over at a kept turn ([`Streams::entry_index`]), the one the probe found first.
+    /// found, each with every check of `pre-attach-kinematics`: that of an object attached to
+    /// the target later (the tool, with the frame in the stand at that turn, up to
+    /// [`NOMINAL_PROBE_ENTRIES`] entries tried), and the target's own (the frame handed over
+    /// above the stand at that turn, up to [`OWN_PROBE_ENTRIES`] of its default entries
+    /// tried, round robin over their approach directions), probed turn by turn in the order
+    /// the planner reaches them until one is found (turns not probed are kept). The target's
+    /// own default entries are then only those handing it over at a kept turn
+    /// ([`Streams::entry_index`]), the one the probe found first.
     ///
     /// The human inserts the object at the turn it is handed over at, and the replan after
     /// that attach starts from there: with the frame's arm pointing at or away from the robot
@@ -378,21 +380,34 @@ impl<'a> Streams<'a> {
                 })
                 .collect();
             let dependent_ok: Vec<bool> = dependent_found.iter().map(Option::is_some).collect();
-            // The target's own hand-off, first where the dependent's is found; elsewhere only
-            // when none of those has one.
+            // The target's own hand-off, turn by turn in the order its entries come in the
+            // planner's order, until one is found: first where the dependent's is found;
+            // elsewhere only when none of those has one. Turns not probed stay usable.
             let mut own: Vec<Option<OwnHandoff>> = vec![None; list.len()];
-            let has_own = self.own_handoff_order(&t).is_some();
-            if has_own {
-                for k in (0..list.len()).filter(|&k| dependent_ok[k]) {
-                    own[k] = self.own_handoff_found(&t, &list, k);
+            let mut own_failed = vec![false; list.len()];
+            if let Some(order) = self.own_handoff_order(&t) {
+                let mut turns: Vec<usize> = Vec::new();
+                for &i in &order {
+                    if let Some(k) = self.nominal_turn(&t, i, &list) {
+                        if !turns.contains(&k) {
+                            turns.push(k);
+                        }
+                    }
                 }
-                if own.iter().all(Option::is_none) {
-                    for k in (0..list.len()).filter(|&k| !dependent_ok[k]) {
+                for pass in [true, false] {
+                    for &k in turns.iter().filter(|&&k| dependent_ok[k] == pass) {
                         own[k] = self.own_handoff_found(&t, &list, k);
+                        own_failed[k] = own[k].is_none();
+                        if own[k].is_some() {
+                            break;
+                        }
+                    }
+                    if own.iter().any(Option::is_some) {
+                        break;
                     }
                 }
             }
-            let own_ok: Vec<bool> = own.iter().map(|o| !has_own || o.is_some()).collect();
+            let own_ok: Vec<bool> = own_failed.iter().map(|f| !f).collect();
             let both: Vec<bool> = own_ok
                 .iter()
                 .zip(&dependent_ok)
@@ -402,7 +417,7 @@ impl<'a> Streams<'a> {
             // (provisional) hand-offs are planned against.
             let (own_turns, dependent_turns) = if both.iter().any(|u| *u) {
                 (both.clone(), both)
-            } else if own_ok.iter().any(|u| *u) {
+            } else if own.iter().any(Option::is_some) {
                 self.notes.push(format!(
                     "no hand-off of {} was found against {t} at the turns where {t} itself can be handed over; the plan after {t}'s attach is provisional and its replan may find none",
                     dependents.join(", ")
