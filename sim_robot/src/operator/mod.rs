@@ -206,6 +206,9 @@ pub struct ScriptedOperator {
     /// The lid push: the next waypoint, and the hand's yaw.
     push_index: usize,
     push_yaw: f64,
+    /// Before a pick with the hand not pointing down (after standing the frame up), the
+    /// human first turns it down where it is, raised to a clear height: this waypoint.
+    reorient: Option<Pose>,
     /// The TCP as last seen, and how fast it moved since, m/s.
     last_tcp: Option<Pose>,
     seen_speed_m_per_s: f64,
@@ -228,6 +231,9 @@ const GRASP_TILT_TOLERANCE_RAD: f64 = 0.1;
 const TURN_OUT_M: f64 = 0.05;
 /// See [`TURN_OUT_M`].
 const TURN_UP_M: f64 = 0.05;
+/// A hand turned back to pointing down before a pick is first raised to at least this height
+/// over the robot base (the table top), m.
+const REORIENT_HEIGHT_M: f64 = 0.3;
 /// An empty grip: the fingers closed to less than this, m.
 const EMPTY_GRIP_M: f64 = 0.002;
 
@@ -266,6 +272,7 @@ impl ScriptedOperator {
             place_tries: 0,
             push_index: 0,
             push_yaw: 0.0,
+            reorient: None,
             last_tcp: None,
             seen_speed_m_per_s: 0.0,
         })
@@ -562,6 +569,16 @@ impl ScriptedOperator {
         self.pick_tries += 1;
         self.gripper = -1.0;
         self.next(Phase::PreGrasp, obs);
+        // A hand on its side (after standing the frame up and letting go) is first turned to
+        // point down where it is, raised to a clear height, its x axis where it pointed, then
+        // carried over the grasp: turned and carried at once, the arm stretched out and ran
+        // into its limits (Tool Hang's tool picked after the frame).
+        let hand_z = obs.ee_pose.rotation * Vector3::z();
+        self.reorient = (hand_z.z > -0.7).then(|| {
+            let mut p = obs.ee_pose.translation.vector;
+            p.z = p.z.max(REORIENT_HEIGHT_M);
+            skills::top_down(p, hand_z.y.atan2(hand_z.x))
+        });
     }
 
     fn start_hover(&mut self, obs: &Observation) {
@@ -717,6 +734,15 @@ impl ScriptedOperator {
                 zero
             }
             Phase::PreGrasp => {
+                if let Some(way) = self.reorient {
+                    let (d, stalled, twist) = self.drive(obs, &way, dt_s);
+                    if self.reached(&d, 2.0) || stalled {
+                        self.reorient = None;
+                        self.best_m = f64::INFINITY;
+                        self.best_at_s = obs.time_s;
+                    }
+                    return twist;
+                }
                 let Some(goal) = self.grasp_goal(obs, PRE_GRASP_HEIGHT_M) else {
                     return self.lost(obs);
                 };
