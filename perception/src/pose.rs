@@ -46,6 +46,9 @@ pub struct PreparedModel {
     /// for end: its rings are 35 and 30 mm across), so [`refine_pose`] fits both and keeps
     /// the one with the smaller two-way residual ([`two_way_residual`]).
     pub near_symmetries: Vec<UnitQuaternion<f64>>,
+    /// Typical distance between neighbouring model points (median over a sample), metres:
+    /// sizes the cells of the self-occlusion test ([`unoccluded_points`]).
+    pub point_spacing_m: f64,
 }
 
 /// See [`PreparedModel::near_symmetries`], metres.
@@ -374,7 +377,9 @@ impl PreparedModel {
             .z_fold()
             .and_then(|_| Footprint::new(&model.points, lo[2]));
         let near_symmetries = near_symmetries(&model, &target);
+        let point_spacing_m = point_spacing(&model.points, &target.tree);
         Self {
+            point_spacing_m,
             near_symmetries,
             model,
             target,
@@ -386,6 +391,25 @@ impl PreparedModel {
             footprint,
         }
     }
+}
+
+/// Median distance from a point to its nearest other point over about 200 of `points`
+/// (`tree` built on them), metres; 0 for fewer than 2 points.
+fn point_spacing(points: &[[f32; 3]], tree: &KdTree) -> f64 {
+    if points.len() < 2 {
+        return 0.0;
+    }
+    let stride = points.len().div_ceil(200).max(1);
+    let d: Vec<f64> = (0..points.len())
+        .step_by(stride)
+        .filter_map(|i| {
+            tree.nearest_within_where(points[i], f32::INFINITY, |j| {
+                j != i && points[j] != points[i]
+            })
+            .map(|(_, d2)| f64::from(d2).sqrt())
+        })
+        .collect();
+    crate::util::median(&d).unwrap_or(0.0)
 }
 
 /// Angle of the principal axis of 2-D points, radians in (−π/2, π/2].
@@ -563,21 +587,7 @@ pub fn initial_hypotheses(
             - model.principal_yaw_rad;
         for i in 0..k {
             let yaw = yaw0 + period * i as f64 / k as f64;
-            let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-            // Put the model where the centroid of the part the camera would see (rotated
-            // model points facing the camera, above the removed table band) lands on the
-            // cluster's centroid: the visible points' centroid is biased toward the camera by
-            // an amount that depends on the shape and the yaw.
-            let seen = visible_centroid(
-                model,
-                &rot,
-                &(on_table - up * model.z_min_m),
-                camera_world,
-                params,
-            );
-            let shift = seen - up * seen.dot(&up);
-            let center = on_table - shift + up * (-model.z_min_m);
-            out.push(Isometry3::from_parts(Translation3::from(center), rot));
+            out.push(place_upright(&c, model, table, camera_world, params, yaw));
         }
         // The footprint search where the principal-axis yaws leave gaps wider than 45° (a
         // cube's or square peg's quarter-turn period is already sampled every 45°).
@@ -722,6 +732,36 @@ pub fn initial_hypotheses(
     out
 }
 
+/// An upright hypothesis at `yaw` (about the table normal, from the table-aligned frame) for a
+/// cluster with centroid `centroid`: the model resting on the table, placed where the centroid
+/// of the part the camera would see (rotated model points facing the camera, above the
+/// removed table band) lands on the cluster's centroid — the visible points' centroid is
+/// biased toward the camera by an amount that depends on the shape and the yaw.
+pub(crate) fn place_upright(
+    centroid: &Vector3<f64>,
+    model: &PreparedModel,
+    table: &Plane,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+    yaw: f64,
+) -> Isometry3<f64> {
+    let up = table.normal;
+    let align = UnitQuaternion::rotation_between(&Vector3::z(), &up)
+        .unwrap_or_else(UnitQuaternion::identity);
+    let on_table = centroid - up * (up.dot(centroid) + table.offset_m);
+    let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+    let seen = visible_centroid(
+        model,
+        &rot,
+        &(on_table - up * model.z_min_m),
+        camera_world,
+        params,
+    );
+    let shift = seen - up * seen.dot(&up);
+    let center = on_table - shift + up * (-model.z_min_m);
+    Isometry3::from_parts(Translation3::from(center), rot)
+}
+
 /// World positions (at `world_from_model`) of the model points that face the camera and lie
 /// above the table band the plane removal takes away, from about `max_points` evenly strided
 /// model points.
@@ -732,6 +772,19 @@ fn camera_facing_points<'a>(
     params: &'a PoseParams,
     max_points: usize,
 ) -> impl Iterator<Item = Point3<f64>> + 'a {
+    camera_facing_points_slant(model, world_from_model, camera_world, params, max_points)
+        .map(|(w, _)| w)
+}
+
+/// [`camera_facing_points`] with the cosine of the angle between each point's normal and its
+/// line of sight.
+fn camera_facing_points_slant<'a>(
+    model: &'a PreparedModel,
+    world_from_model: &'a Isometry3<f64>,
+    camera_world: &'a Vector3<f64>,
+    params: &'a PoseParams,
+    max_points: usize,
+) -> impl Iterator<Item = (Point3<f64>, f64)> + 'a {
     let stride = model.model.points.len().div_ceil(max_points).max(1);
     model
         .model
@@ -745,11 +798,80 @@ fn camera_facing_points<'a>(
                 return None;
             }
             let w = world_from_model * Point3::from(pv);
-            let facing = (world_from_model.rotation * crate::util::v64(*nrm))
-                .dot(&(camera_world - w.coords))
-                > 0.0;
-            facing.then_some(w)
+            let to_camera = camera_world - w.coords;
+            let cos = (world_from_model.rotation * crate::util::v64(*nrm)).dot(&to_camera)
+                / to_camera.norm().max(1e-9);
+            (cos > 0.0).then_some((w, cos))
         })
+}
+
+/// The model points of [`camera_facing_points`] that no other part of the model hides from
+/// the camera: the points are projected through the camera onto cells 2 point spacings across
+/// (at the model's distance; the spacing of the strided points), and a point is kept when it
+/// is at most 1 + tan θ cells deeper than the nearest point in its cell (θ between its normal
+/// and the line of sight: a slanted surface spans that much depth within a cell). The coffee
+/// machine's body hides much of its base plate and holder at some yaws: without this the
+/// centroid of what the camera sees, which places the hypotheses, was 4–7 cm off there.
+pub(crate) fn unoccluded_points(
+    model: &PreparedModel,
+    world_from_model: &Isometry3<f64>,
+    camera_world: &Vector3<f64>,
+    params: &PoseParams,
+    max_points: usize,
+) -> Vec<Point3<f64>> {
+    let pts: Vec<(Point3<f64>, f64)> =
+        camera_facing_points_slant(model, world_from_model, camera_world, params, max_points)
+            .collect();
+    let stride = model.model.points.len().div_ceil(max_points.max(1)).max(1);
+    let cell_m = 2.0 * model.point_spacing_m * (stride as f64).sqrt();
+    let to_model = world_from_model.translation.vector - camera_world;
+    let (Some(f), true) = (to_model.try_normalize(1e-9), cell_m > 0.0 && pts.len() > 1) else {
+        return pts.into_iter().map(|(w, _)| w).collect();
+    };
+    let e1 = f
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
+        .unwrap_or_else(|| f.cross(&Vector3::x()).normalize());
+    let e2 = f.cross(&e1);
+    let cell = cell_m / to_model.norm();
+    let proj: Vec<(f64, f64, f64)> = pts
+        .iter()
+        .map(|(w, _)| {
+            let d = w.coords - camera_world;
+            let z = d.dot(&f).max(1e-6);
+            (d.dot(&e1) / z / cell, d.dot(&e2) / z / cell, z)
+        })
+        .collect();
+    let (u0, v0) = proj.iter().fold((f64::INFINITY, f64::INFINITY), |a, p| {
+        (a.0.min(p.0), a.1.min(p.1))
+    });
+    let (u1, v1) = proj
+        .iter()
+        .fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| {
+            (a.0.max(p.0), a.1.max(p.1))
+        });
+    let w = ((u1 - u0).floor() as usize + 1).min(512);
+    let h = ((v1 - v0).floor() as usize + 1).min(512);
+    let index = |p: &(f64, f64, f64)| {
+        let i = ((p.0 - u0).floor() as usize).min(w - 1);
+        let j = ((p.1 - v0).floor() as usize).min(h - 1);
+        j * w + i
+    };
+    let mut nearest = vec![f64::INFINITY; w * h];
+    for p in &proj {
+        let k = index(p);
+        nearest[k] = nearest[k].min(p.2);
+    }
+    // A surface seen at a slant spans more depth within a cell: tan θ cells more (θ between
+    // its normal and the line of sight, counted up to 72°).
+    pts.into_iter()
+        .zip(&proj)
+        .filter(|((_, cos), p)| {
+            let tan = (1.0 - cos * cos).max(0.0).sqrt() / cos.max(0.3);
+            p.2 <= nearest[index(p)] + cell_m * (1.0 + tan)
+        })
+        .map(|((w, _), _)| w)
+        .collect()
 }
 
 /// Mean of the model points (rotated by `rot`, relative to the origin) that face the camera
@@ -764,7 +886,7 @@ fn visible_centroid(
 ) -> Vector3<f64> {
     let (mut sum, mut n) = (Vector3::zeros(), 0usize);
     let world_from_model = Isometry3::from_parts(Translation3::from(*origin_world), *rot);
-    for w in camera_facing_points(model, &world_from_model, camera_world, params, 1000) {
+    for w in unoccluded_points(model, &world_from_model, camera_world, params, 1000) {
         sum += w.coords - origin_world;
         n += 1;
     }
@@ -892,17 +1014,27 @@ pub fn refine_pose(
     check_cluster(cluster)?;
     let top_score = coarse.best_score();
     let mut best: Option<(f64, crate::icp::IcpResult)> = None;
-    for (i, (score, c)) in coarse
-        .ranked
-        .iter()
-        .enumerate()
-        .take(params.refine_max.max(1))
-    {
-        let close = *score >= top_score - params.refine_margin;
-        let unsatisfied = best.is_none_or(|(_, b)| b.fitness < params.good_fitness);
-        if i > 0 && !(close && i < params.refine_top) && !unsatisfied {
+    // World-from-model starts already refined: a coarse result in the same basin as one of
+    // them (several hypotheses often converge to one pose) would give the same fine fit.
+    let mut refined: Vec<Isometry3<f64>> = Vec::new();
+    for (score, c) in &coarse.ranked {
+        let n = refined.len();
+        if n >= params.refine_max.max(1) {
             break;
         }
+        let close = *score >= top_score - params.refine_margin;
+        let unsatisfied = best.is_none_or(|(_, b)| b.fitness < params.good_fitness);
+        if n > 0 && !(close && n < params.refine_top) && !unsatisfied {
+            break;
+        }
+        let start = c.transform.inverse();
+        if refined
+            .iter()
+            .any(|t| same_basin(t, &start, &model.model.symmetry))
+        {
+            continue;
+        }
+        refined.push(start);
         let r = icp(
             cluster,
             &model.target,
@@ -976,6 +1108,20 @@ pub fn refine_pose(
         hypotheses: coarse.ranked.len(),
         converged: r.converged,
     })
+}
+
+/// Coarse results this close (world-from-model, symmetry-aware) are one basin to the fine
+/// stage: metres …
+pub const SAME_BASIN_TRANSLATION_M: f64 = 0.003;
+/// … and radians (3°).
+pub const SAME_BASIN_ROTATION_RAD: f64 = 0.052;
+
+fn same_basin(a: &Isometry3<f64>, b: &Isometry3<f64>, symmetry: &Symmetry) -> bool {
+    (a.translation.vector - b.translation.vector).norm() <= SAME_BASIN_TRANSLATION_M
+        && symmetry.rotation_error_rad(
+            a.rotation.to_rotation_matrix().matrix(),
+            b.rotation.to_rotation_matrix().matrix(),
+        ) <= SAME_BASIN_ROTATION_RAD
 }
 
 /// Estimates the pose of `model` from its cluster (world-frame points): [`coarse_fit`] then
@@ -1172,6 +1318,56 @@ mod tests {
             truth.rotation.to_rotation_matrix().matrix(),
         );
         assert!(dt < 0.002 && dr < 0.03, "{dt} m, {dr} rad");
+    }
+
+    #[test]
+    fn points_behind_a_column_are_not_counted_as_seen() {
+        // A 20 cm plate with a 13 cm tall column across its middle, seen from 1 m in front
+        // (+x) and 65 cm above it (the simulator's camera): the plate behind the column faces
+        // the camera but is hidden.
+        use crate::model::{Part, Shape};
+        let parts = vec![
+            Part::at(
+                Shape::Box {
+                    half_extents_m: [0.1, 0.1, 0.005],
+                },
+                [0.0, 0.0, 0.005],
+            ),
+            Part::at(
+                Shape::Box {
+                    half_extents_m: [0.02, 0.1, 0.06],
+                },
+                [0.0, 0.0, 0.07],
+            ),
+        ];
+        let model = PreparedModel::new(ObjectModel::from_parts(
+            "m",
+            "test",
+            parts,
+            [0; 3],
+            Symmetry::none(),
+            0.0025,
+        ));
+        assert!((model.point_spacing_m - 0.0025).abs() < 0.001);
+        let pose = Isometry3::translation(0.0, 0.0, 0.8);
+        let cam = Vector3::new(1.0, 0.0, 1.45);
+        let params = PoseParams {
+            hidden_below_height_m: 0.0,
+            ..PoseParams::default()
+        };
+        let plate_top = |w: &Point3<f64>, far: bool| {
+            (w.z - 0.81).abs() < 1e-3 && if far { w.x < -0.03 } else { w.x > 0.03 }
+        };
+        let facing: Vec<Point3<f64>> =
+            camera_facing_points(&model, &pose, &cam, &params, 4000).collect();
+        let seen = unoccluded_points(&model, &pose, &cam, &params, 4000);
+        let count = |v: &[Point3<f64>], far| v.iter().filter(|w| plate_top(w, far)).count();
+        assert!(count(&facing, true) > 300, "{}", count(&facing, true));
+        assert_eq!(count(&seen, true), 0);
+        assert_eq!(count(&seen, false), count(&facing, false));
+        // The column's front face stays.
+        let front = |v: &[Point3<f64>]| v.iter().filter(|w| (w.x - 0.02).abs() < 1e-3).count();
+        assert_eq!(front(&seen), front(&facing));
     }
 
     fn tool_hang_model(name: &str) -> PreparedModel {
