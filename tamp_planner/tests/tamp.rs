@@ -151,6 +151,98 @@ fn tool_hang_replanned_after_the_frame_is_in_hangs_the_tool_on_it() {
     assert!(d < 0.1, "{d}");
 }
 
+/// Plans `task` (a Tool Hang variant) from seed `seed`'s initial state, validates it, then
+/// inserts the frame as the human does from the planned hand-off (the placement whose stand
+/// pose, implied by the hand-off, is the observed one) and replans from there (the gate's
+/// replan after `Attached(frame, stand)`). Returns the two plans.
+fn tool_hang_plan_and_replan(planner: &TampPlanner, task: &str, seed: u64) -> (TaskPlan, TaskPlan) {
+    let t = planner.task(task).unwrap();
+    let placements = t.attach_placements("frame", "stand").unwrap();
+    let mut obs = initial(planner, task, seed);
+    let p = plan(planner, task, &obs, seed);
+    assert_eq!(
+        p.status,
+        PlanStatus::Solved,
+        "{task} seed {seed}: {}",
+        p.message
+    );
+    validate_plan(planner, &t, &obs, &p).unwrap();
+    let handoff = attach_pose(&p, 0);
+    let stand = obs.objects["stand"];
+    let pl = placements
+        .iter()
+        .min_by(|a, b| {
+            let d = |x: &hitl_core::task::AttachPlacement| {
+                let s = handoff * x.pre_attach.inverse();
+                let d = hitl_core::se3::pose_distance(&s, &stand);
+                d.position_m + 0.1 * d.angle_rad
+            };
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap();
+    obs.objects.insert(
+        "frame".into(),
+        handoff * pl.pre_attach.inverse() * pl.attached,
+    );
+    obs.attached = vec![("frame".into(), "stand".into())];
+    let r = plan(planner, task, &obs, seed);
+    if r.status == PlanStatus::Solved {
+        validate_plan(planner, &t, &obs, &r).unwrap();
+    }
+    (p, r)
+}
+
+#[test]
+fn tool_hang_broad_hands_the_frame_over_where_the_tool_can_follow() {
+    // Seeds 0 and 15 (stand moved and turned): the turns at which a tool hand-off is
+    // reachable had no reachable frame hand-off among the first entries, and the plan ran out
+    // of complexity (0) or of time (15). The frame is now handed over at a turn where both
+    // are found, and the replan after its insertion there hangs the tool (inserted at the
+    // other two turns, neither seed's replan finds a tool hand-off).
+    let planner = TampPlanner::new(None).unwrap();
+    for seed in [0, 15] {
+        let (_, r) = tool_hang_plan_and_replan(&planner, "tool_hang_broad", seed);
+        assert_eq!(
+            r.status,
+            PlanStatus::Solved,
+            "seed {seed} replan: {}",
+            r.message
+        );
+    }
+}
+
+/// Sweep of [`tool_hang_plan_and_replan`] over `TAMP_SWEEP_SEEDS` seeds (default 100) from
+/// `TAMP_SWEEP_FIRST` (default 0) for Tool Hang and Tool Hang Broad; prints the replans that
+/// fail and the counts.
+#[test]
+#[ignore = "a sweep: run with --run-ignored all and look at the printed figures"]
+fn sweep_tool_hang_replans_after_the_frame_insertion() {
+    let var = |k: &str, d: u64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
+    let (first, n) = (var("TAMP_SWEEP_FIRST", 0), var("TAMP_SWEEP_SEEDS", 100));
+    let planner = TampPlanner::new(None).unwrap();
+    for task in ["tool_hang", "tool_hang_broad"] {
+        let mut solved = 0;
+        for seed in first..first + n {
+            let (p, r) = tool_hang_plan_and_replan(&planner, task, seed);
+            if r.status == PlanStatus::Solved {
+                solved += 1;
+            } else {
+                eprintln!(
+                    "{task} seed {seed}: plan {:?}; replan {:?} {}",
+                    p.message, r.status, r.message
+                );
+                eprintln!("  replan stream calls and failures: {:?}", r.stream_counts);
+            }
+        }
+        eprintln!("{task}: {solved} of {n} replans after the frame's insertion solved");
+    }
+}
+
 #[test]
 fn three_piece_assembly_plans_both_insertions() {
     let p = solved_and_valid("three_piece_assembly", 1);

@@ -782,6 +782,15 @@ impl TampPlanner {
             {
                 ev.moved_first.entry(o.clone()).or_default().push(t.clone());
             }
+            // `t` is attached already (the replan after the frame's insertion).
+            if pending(&o, &t)
+                && task
+                    .attachments()
+                    .iter()
+                    .any(|(a, b)| *a == t && !pending(a, b))
+            {
+                ev.onto_attached.push((o.clone(), t.clone()));
+            }
             if obs.attached.iter().any(|(a, b)| *a == o && *b == t)
                 || !task.attachments().iter().any(|(_, tt)| *tt == o)
             {
@@ -793,6 +802,7 @@ impl TampPlanner {
             }
         }
         ev.prune_nominal();
+        ev.probe_onto_attached();
         ev.named.insert(
             problem::Q0.into(),
             Value::Conf(std::sync::Arc::new(ConfValue {

@@ -265,6 +265,9 @@ pub(crate) struct Streams<'a> {
     probed_handoffs: HashMap<(String, usize), (Pose, Pose, ArmConfig)>,
     /// Remarks for the plan's message (e.g. a hand-off that may need another replan).
     pub notes: Vec<String>,
+    /// Pending attaches `(o, t)` whose target a human action attached already (the tool
+    /// onto the inserted frame): [`Streams::probe_onto_attached`] looks for their hand-off.
+    pub onto_attached: Vec<(String, String)>,
 }
 
 /// A hand-off of an attach target itself found by [`Streams::prune_nominal`].
@@ -285,6 +288,10 @@ const NOMINAL_PROBE_ENTRIES: usize = 8;
 /// Entries of an attach target's own default constraints (the Tool Hang frame) tried per
 /// nominal pose by [`Streams::prune_nominal`] (in the planner's entry order).
 const OWN_PROBE_ENTRIES: usize = 12;
+
+/// Entries tried by [`Streams::probe_onto_attached`] (round robin over their approach
+/// directions, in the planner's entry order).
+const ONTO_ATTACHED_PROBE_ENTRIES: usize = 32;
 
 impl<'a> Streams<'a> {
     pub fn new(
@@ -323,6 +330,7 @@ impl<'a> Streams<'a> {
             preferred_entries: HashMap::new(),
             probed_handoffs: HashMap::new(),
             notes: Vec::new(),
+            onto_attached: Vec::new(),
         }
     }
 
@@ -374,7 +382,7 @@ impl<'a> Streams<'a> {
                     let mut world = self.scene.world.clone();
                     world.set_object_pose(t_id, list[k]).ok()?;
                     dependents.iter().find_map(|d| {
-                        self.dependent_handoff_found(d, &t, &world, &list[k], k)
+                        self.dependent_handoff_found(d, &t, &world, &list[k])
                             .map(|i| (d.clone(), i))
                     })
                 })
@@ -460,20 +468,75 @@ impl<'a> Streams<'a> {
         }
     }
 
-    /// The first of `d`'s default entries (in the planner's order, up to
-    /// [`NOMINAL_PROBE_ENTRIES`] tried) whose hand-off onto `t` has a configuration (every
-    /// check of `pre-attach-kinematics`) with `t` at its `k`-th nominal pose `pose` in
-    /// `world`.
+    /// For each pending attach onto a target that a human action attached already
+    /// ([`Streams::onto_attached`]: the tool onto the inserted frame), the first of the
+    /// object's default entries (up to [`ONTO_ATTACHED_PROBE_ENTRIES`], round robin over
+    /// their approach directions) whose hand-off passes every check of
+    /// `pre-attach-kinematics` at the target's observed pose: tried first, and the first
+    /// `pre-attach-kinematics` call on it returns that configuration. The first plan found
+    /// such a hand-off with the target at that pose ([`Streams::prune_nominal`]), but the
+    /// replan orders the entries from the observed pose, and the first ones can all fail
+    /// (regression: 2 of 100 Tool Hang Broad replans after the frame's insertion spent their
+    /// budget on 6 tool entries, 130 failed hand-offs).
+    pub fn probe_onto_attached(&mut self) {
+        if !self.constraints.is_default() {
+            return;
+        }
+        for (o, t) in self.onto_attached.clone() {
+            let (Some(ac), Some(target)) = (
+                self.constraints.for_pair(&o, &t),
+                self.scene.poses.get(&t).copied(),
+            ) else {
+                continue;
+            };
+            let order = self.entry_order(&o, ac.entries.len());
+            let grasps: Vec<Pose> = order.iter().map(|&i| ac.entries[i].attach_grasp).collect();
+            let found = round_robin_by_approach(&order, &grasps)
+                .into_iter()
+                .take(ONTO_ATTACHED_PROBE_ENTRIES)
+                .find_map(|i| {
+                    let e = &ac.entries[i];
+                    let g = GraspValue {
+                        id: 0,
+                        object: o.clone(),
+                        tcp_t_obj: e.attach_grasp,
+                        finger_m: e.finger_m,
+                        entry: Some(i),
+                    };
+                    let w = held_world(self.task, &self.scene.world, &self.scene.joints, &g)?;
+                    let pre = target * e.pre_attach;
+                    let q = self.handoff_conf(
+                        &w,
+                        &o,
+                        &t,
+                        &g,
+                        &pre,
+                        self.seed ^ hash_str(&format!("handoff-probe/{o}/{i}")),
+                    )?;
+                    Some((i, pre, e.attach_grasp, q))
+                });
+            if let Some((i, pre, grasp, q)) = found {
+                self.preferred_entries.entry(o.clone()).or_default().push(i);
+                self.probed_handoffs.insert((o, i), (pre, grasp, q));
+            }
+        }
+    }
+
+    /// The first of `d`'s default entries (up to [`NOMINAL_PROBE_ENTRIES`] tried, in the
+    /// order [`Streams::probe_onto_attached`] tries them in the replan after `t`'s attach at
+    /// `pose`) whose hand-off onto `t` has a configuration (every check of
+    /// `pre-attach-kinematics`) with `t` at `pose` (one of its nominal poses) in `world`.
     fn dependent_handoff_found(
         &self,
         d: &str,
         t: &str,
         world: &CollisionWorld,
         pose: &Pose,
-        k: usize,
     ) -> Option<usize> {
         let ac = self.constraints.for_pair(d, t)?;
-        self.entry_order(d, ac.entries.len())
+        let order = self.entry_order_at(d, ac.entries.len(), Some(pose));
+        let grasps: Vec<Pose> = order.iter().map(|&i| ac.entries[i].attach_grasp).collect();
+        round_robin_by_approach(&order, &grasps)
             .into_iter()
             .take(NOMINAL_PROBE_ENTRIES)
             .find(|&i| {
@@ -492,7 +555,7 @@ impl<'a> Streams<'a> {
                         t,
                         &g,
                         &(pose * e.pre_attach),
-                        self.seed ^ hash_str(&format!("probe/{t}/{k}/{i}")),
+                        self.seed ^ hash_str(&format!("handoff-probe/{d}/{i}")),
                     )
                     .is_some()
                 })
@@ -755,7 +818,7 @@ impl<'a> Streams<'a> {
                     // each group).
                     perm.sort_by_key(|&i| {
                         (
-                            self.blocked_at_observed(object, &c[i].tcp_t_obj),
+                            self.blocked_at_observed(object, &c[i].tcp_t_obj, None),
                             c[i].tilt_rad != 0.0,
                         )
                     });
@@ -813,6 +876,12 @@ impl<'a> Streams<'a> {
     /// `object`'s `n` constraint entries in the order of [`Streams::entry_index`], before
     /// the turns [`Streams::prune_nominal`] cut are left out.
     fn entry_order(&self, object: &str, n: usize) -> Vec<usize> {
+        self.entry_order_at(object, n, None)
+    }
+
+    /// [`Streams::entry_order`], with the target at `at` (base frame) instead of where it is
+    /// observed or its nominal poses: the order a replan with the target there will use.
+    fn entry_order_at(&self, object: &str, n: usize, at: Option<&Pose>) -> Vec<usize> {
         let mut order = self.permutation(&format!("entries/{object}"), n);
         if self.constraints.is_default() {
             if let Some(ac) = self.constraints.for_object(object) {
@@ -824,9 +893,10 @@ impl<'a> Streams<'a> {
                     // neighbour) last.
                     let key = |i: usize| {
                         let e = &ac.entries[i];
-                        let target = self
-                            .target_pose(&ac.target, &e.pre_attach, &e.attach_grasp, 0)
-                            .unwrap_or_else(Pose::identity);
+                        let target = at.copied().unwrap_or_else(|| {
+                            self.target_pose(&ac.target, &e.pre_attach, &e.attach_grasp, 0)
+                                .unwrap_or_else(Pose::identity)
+                        });
                         let tcp = target * e.pre_attach * e.attach_grasp.inverse();
                         // Straight grasps (the approach along an axis of the object) before
                         // tilted ones, unless their wrist is out of reach.
@@ -839,7 +909,13 @@ impl<'a> Streams<'a> {
                         // hand-off nearest the robot base.
                         let off = (e.attach_grasp.inverse().translation.vector - centroid).norm();
                         (
-                            self.blocked_at_observed(object, &e.attach_grasp),
+                            // (with the target where the key has it: where a target
+                            // that a human action attaches first will be by then)
+                            self.blocked_at_observed(
+                                object,
+                                &e.attach_grasp,
+                                Some((&ac.target, &target)),
+                            ),
                             reach > WRIST_REACH_M,
                             tilted,
                             (off / CENTROID_BIN_M).floor() as i64,
@@ -855,8 +931,14 @@ impl<'a> Streams<'a> {
 
     /// Whether the open hand, grasping `object` with `tcp_t_obj` where it is observed, meets
     /// another object or the table (a neighbour too close on that side: that grasp cannot
-    /// pick it there).
-    fn blocked_at_observed(&self, object: &str, tcp_t_obj: &Pose) -> bool {
+    /// pick it there), with the object of `moved`, if any, at that pose instead of where it
+    /// is observed.
+    fn blocked_at_observed(
+        &self,
+        object: &str,
+        tcp_t_obj: &Pose,
+        moved: Option<(&str, &Pose)>,
+    ) -> bool {
         let Some(pose) = self.scene.poses.get(object) else {
             return false;
         };
@@ -873,7 +955,10 @@ impl<'a> Streams<'a> {
             .objects
             .iter()
             .filter(|o| o.name != object)
-            .filter_map(|o| self.scene.poses.get(&o.name).map(|p| (o, p)))
+            .filter_map(|o| match moved {
+                Some((m, p)) if m == o.name => Some((o, p)),
+                _ => self.scene.poses.get(&o.name).map(|p| (o, p)),
+            })
             .flat_map(|(o, p)| {
                 o.shapes_at(&self.scene.joints)
                     .into_iter()
