@@ -490,6 +490,10 @@ impl Default for PoseParams {
             coarse: IcpParams {
                 method: IcpMethod::PointToPlane,
                 max_iterations: 12,
+                // The fine stage refines what the coarse one converges to: a step under
+                // 0.2 mm and 0.1° means the hypothesis has found its basin.
+                convergence_translation_m: 2e-4,
+                convergence_rotation_rad: 2e-3,
                 max_correspondence_distance_m: 0.03,
                 min_correspondence_distance_m: 0.006,
                 max_source_points: 100,
@@ -627,13 +631,12 @@ pub fn initial_hypotheses(
             let found = if large {
                 // Large models: also the visible part's centroid (as for the principal-axis
                 // yaws) on the cluster's; the best of both searches, yaws apart.
-                let placed = footprint_yaws_placed(
-                    fp,
-                    &pts2,
-                    period,
-                    steps,
-                    params.footprint_hypotheses,
-                    |yaw| {
+                // The visible part's centroid moves smoothly with the yaw: computed (from 500
+                // model points) at every other yaw of the search and interpolated between.
+                let knots = steps.div_ceil(2).max(1);
+                let offsets: Vec<[f64; 2]> = (0..knots)
+                    .map(|j| {
+                        let yaw = period * j as f64 / knots as f64;
                         let rot = align * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
                         let seen = visible_centroid(
                             model,
@@ -641,8 +644,22 @@ pub fn initial_hypotheses(
                             &(on_table - up * model.z_min_m),
                             camera_world,
                             params,
+                            500,
                         );
                         [-seen.dot(&ex), -seen.dot(&ey)]
+                    })
+                    .collect();
+                let placed = footprint_yaws_placed(
+                    fp,
+                    &pts2,
+                    period,
+                    steps,
+                    params.footprint_hypotheses,
+                    |yaw| {
+                        let x = (yaw / period).rem_euclid(1.0) * knots as f64;
+                        let j = (x.floor() as usize).min(knots - 1);
+                        let (a, b, t) = (offsets[j], offsets[(j + 1) % knots], x - j as f64);
+                        [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
                     },
                 );
                 let mut all: Vec<FootprintYaw> = placed.into_iter().chain(centred).collect();
@@ -756,6 +773,7 @@ pub(crate) fn place_upright(
         &(on_table - up * model.z_min_m),
         camera_world,
         params,
+        1000,
     );
     let shift = seen - up * seen.dot(&up);
     let center = on_table - shift + up * (-model.z_min_m);
@@ -875,18 +893,20 @@ pub(crate) fn unoccluded_points(
 }
 
 /// Mean of the model points (rotated by `rot`, relative to the origin) that face the camera
-/// when the model's origin is at `origin_world` and that lie above the table band the plane
-/// removal takes away; the origin when none do.
+/// when the model's origin is at `origin_world`, lie above the table band the plane removal
+/// takes away and are not hidden by the model itself ([`unoccluded_points`], from about
+/// `max_points` model points); the origin when none are.
 fn visible_centroid(
     model: &PreparedModel,
     rot: &UnitQuaternion<f64>,
     origin_world: &Vector3<f64>,
     camera_world: &Vector3<f64>,
     params: &PoseParams,
+    max_points: usize,
 ) -> Vector3<f64> {
     let (mut sum, mut n) = (Vector3::zeros(), 0usize);
     let world_from_model = Isometry3::from_parts(Translation3::from(*origin_world), *rot);
-    for w in unoccluded_points(model, &world_from_model, camera_world, params, 1000) {
+    for w in unoccluded_points(model, &world_from_model, camera_world, params, max_points) {
         sum += w.coords - origin_world;
         n += 1;
     }
@@ -953,8 +973,25 @@ pub fn coarse_fit_with(
 ) -> Result<CoarseFit, PerceptionError> {
     check_cluster(cluster)?;
     let pts: Vec<Vector3<f64>> = cluster.iter().map(|p| crate::util::v64(*p)).collect();
-    let mut hyps = initial_hypotheses(&pts, model, table, camera_world, params);
-    hyps.extend_from_slice(extra);
+    let mut hyps: Vec<Isometry3<f64>> = Vec::new();
+    // Hypotheses this close to an earlier one (the footprint search often finds the
+    // principal-axis yaw again, a fixture's nominal pose is often where it is) would end in
+    // its basin: one coarse ICP each is enough.
+    for h in initial_hypotheses(&pts, model, table, camera_world, params)
+        .into_iter()
+        .chain(extra.iter().copied())
+    {
+        let near = hyps.iter().any(|k| {
+            (k.translation.vector - h.translation.vector).norm() <= DUPLICATE_HYPOTHESIS_M
+                && model.model.symmetry.rotation_error_rad(
+                    k.rotation.to_rotation_matrix().matrix(),
+                    h.rotation.to_rotation_matrix().matrix(),
+                ) <= DUPLICATE_HYPOTHESIS_RAD
+        });
+        if !near {
+            hyps.push(h);
+        }
+    }
     // The points ICP scores (finite, strided as `icp` strides them), for rescoring a fit made
     // on the thinned target against the full model.
     let finite: Vec<Vector3<f64>> = pts
@@ -1027,11 +1064,15 @@ pub fn refine_pose(
         if n > 0 && !(close && n < params.refine_top) && !unsatisfied {
             break;
         }
+        // The near-symmetry check below refines the best fit turned by each near-symmetry:
+        // a start that is a refined one turned so is that basin too.
         let start = c.transform.inverse();
-        if refined
-            .iter()
-            .any(|t| same_basin(t, &start, &model.model.symmetry))
-        {
+        let seen = refined.iter().any(|t| {
+            std::iter::once(UnitQuaternion::identity())
+                .chain(model.near_symmetries.iter().copied())
+                .any(|q| same_basin(&(t * q), &start, &model.model.symmetry))
+        });
+        if seen {
             continue;
         }
         refined.push(start);
@@ -1110,8 +1151,14 @@ pub fn refine_pose(
     })
 }
 
-/// Coarse results this close (world-from-model, symmetry-aware) are one basin to the fine
-/// stage: metres …
+/// Hypotheses this close to an earlier one get no coarse ICP of their own ([`coarse_fit_with`]):
+/// metres (the coarse ICP's final correspondence distance) …
+pub const DUPLICATE_HYPOTHESIS_M: f64 = 0.006;
+/// … and radians (5°, half the footprint search's yaw step).
+pub const DUPLICATE_HYPOTHESIS_RAD: f64 = 0.087;
+
+/// Coarse results this close (world-from-model, symmetry-aware; or one of them turned by a
+/// near-symmetry of the model) are one basin to the fine stage: metres …
 pub const SAME_BASIN_TRANSLATION_M: f64 = 0.003;
 /// … and radians (3°).
 pub const SAME_BASIN_ROTATION_RAD: f64 = 0.052;
