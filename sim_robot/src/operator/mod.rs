@@ -234,6 +234,8 @@ const TURN_UP_M: f64 = 0.05;
 /// A hand turned back to pointing down before a pick is first raised to at least this height
 /// over the robot base (the table top), m.
 const REORIENT_HEIGHT_M: f64 = 0.3;
+/// ... when the object to pick is farther from the TCP than this, m.
+const REORIENT_MIN_DISTANCE_M: f64 = 0.15;
 /// An empty grip: the fingers closed to less than this, m.
 const EMPTY_GRIP_M: f64 = 0.002;
 
@@ -572,9 +574,13 @@ impl ScriptedOperator {
         // A hand on its side (after standing the frame up and letting go) is first turned to
         // point down where it is, raised to a clear height, its x axis where it pointed, then
         // carried over the grasp: turned and carried at once, the arm stretched out and ran
-        // into its limits (Tool Hang's tool picked after the frame).
+        // into its limits (Tool Hang's tool picked after the frame). Not for an object at hand
+        // (picked again where the hand let it go, as a tool that did not stay on its hook).
         let hand_z = obs.ee_pose.rotation * Vector3::z();
-        self.reorient = (hand_z.z > -0.7).then(|| {
+        let far = self.current_object(obs).is_some_and(|o| {
+            (o.translation.vector - obs.ee_pose.translation.vector).norm() > REORIENT_MIN_DISTANCE_M
+        });
+        self.reorient = (hand_z.z > -0.7 && far).then(|| {
             let mut p = obs.ee_pose.translation.vector;
             p.z = p.z.max(REORIENT_HEIGHT_M);
             skills::top_down(p, hand_z.y.atan2(hand_z.x))
@@ -618,8 +624,54 @@ impl ScriptedOperator {
         let o = self.current_object(obs)?;
         let t = self.current_target(obs)?;
         let rel = self.grasp?;
-        let goal = p.object_goal(&o, &rel, &t, dz_m, self.aim, self.aim_yaw);
+        let later = self.later_place_cost();
+        let goal = p.object_goal_with(&o, &rel, &t, dz_m, self.aim, self.aim_yaw, &later);
         Some(goal * rel)
+    }
+
+    /// What a goal pose of the current object means for a later goal that puts another object
+    /// on it (Tool Hang: the tool hung on the frame's arm): a cost if the hand that will hold
+    /// that object at its hover is level and cramped against the robot or out of its reach,
+    /// for the grasp's symmetric ways (the worse counts: the human picks the tool the way that
+    /// turns the hand least, not the way the hang needs). Only in `full_teleop`: in `attach`,
+    /// TAMP makes the next approach.
+    fn later_place_cost(&self) -> impl Fn(&Pose) -> f64 + '_ {
+        let (current, _) = self.current.clone().unwrap_or_default();
+        // In `attach` the next approach is TAMP's, not the human's.
+        let full = self.action == Some(NeededAction::FullTeleop);
+        let later: Vec<(PlaceSpec, GraspSpec)> = self
+            .task
+            .attachments()
+            .into_iter()
+            .filter(|(_, t)| full && *t == current)
+            .filter_map(|(o, t)| Some((*self.skills.place(&o, &t)?, *self.skills.grasp(&o)?)))
+            .filter(|(p, _)| p.object_rotation_in_target().is_some())
+            .collect();
+        move |goal: &Pose| {
+            later
+                .iter()
+                .map(|(p, g)| {
+                    let anchor = p.anchor(goal);
+                    let n = (std::f64::consts::TAU / g.yaw_symmetry_rad)
+                        .round()
+                        .max(1.0) as usize;
+                    (0..n)
+                        .map(|k| {
+                            let rel = g.object_to_tcp(k as f64 * g.yaw_symmetry_rad);
+                            let obj = p.object_goal(
+                                goal,
+                                &rel,
+                                &anchor,
+                                p.hover_dz_m,
+                                Vector3::zeros(),
+                                0.0,
+                            );
+                            skills::cramped_penalty(&(obj * rel))
+                        })
+                        .fold(0.0, f64::max)
+                })
+                .sum()
+        }
     }
 
     /// Drives towards `goal` and watches progress; returns the distance and whether the

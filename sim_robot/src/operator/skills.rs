@@ -41,6 +41,28 @@ fn turn_penalty(u: f64) -> f64 {
     }
 }
 
+/// From the TCP back to the wrist (the flange) along the hand's axis, m.
+const TCP_TO_WRIST_M: f64 = 0.21;
+/// A level hand whose wrist would be nearer the robot's base axis than this (horizontally) is
+/// cramped: the arm folds up and its joints run into their limits, m.
+const MIN_WRIST_REACH_M: f64 = 0.32;
+/// ... or farther than this, m (the Panda reaches 0.855 m from its shoulder).
+const MAX_WRIST_REACH_M: f64 = 0.7;
+
+/// A penalty for a level hand (pointing sideways or forwards, as when holding Tool Hang's
+/// stood-up frame) at `tcp` (base frame) whose wrist comes too near the robot's base axis, or
+/// beyond the arm's comfortable reach.
+pub(crate) fn cramped_penalty(tcp: &Pose) -> f64 {
+    let z = tcp.rotation * Vector3::z();
+    let wrist = tcp.translation.vector - z * TCP_TO_WRIST_M;
+    let reach = wrist.xy().norm();
+    if z.z.abs() < 0.5 && !(MIN_WRIST_REACH_M..=MAX_WRIST_REACH_M).contains(&reach) {
+        3.0
+    } else {
+        0.0
+    }
+}
+
 /// Where to grasp an object.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct GraspSpec {
@@ -633,6 +655,23 @@ impl PlaceSpec {
         aim: Vector3<f64>,
         aim_yaw: f64,
     ) -> Pose {
+        self.object_goal_with(object, object_to_tcp, target, dz_m, aim, aim_yaw, &|_| 0.0)
+    }
+
+    /// [`Self::object_goal`] with `extra` added to the cost of each symmetric yaw, given the
+    /// object's goal pose at that yaw (what the yaw means for a later step: where Tool Hang's
+    /// frame points its arm decides how the tool is hung on it).
+    #[allow(clippy::too_many_arguments)] // object_goal's arguments and the extra cost.
+    pub fn object_goal_with(
+        &self,
+        object: &Pose,
+        object_to_tcp: &Pose,
+        target: &Pose,
+        dz_m: f64,
+        aim: Vector3<f64>,
+        aim_yaw: f64,
+        extra: &dyn Fn(&Pose) -> f64,
+    ) -> Pose {
         let p = target.translation.vector + self.back(target) * dz_m + aim;
         if let Some(r) = self.object_rotation_in_target() {
             // A fixed orientation: the object's point at `p`.
@@ -653,7 +692,11 @@ impl PlaceSpec {
             let tcp = goal * object_to_tcp;
             let u = hand_turn(&tcp);
             let beyond = tcp.translation.x - goal.translation.x > 0.03;
-            (u - u_now).abs() + if beyond { 3.0 } else { 0.0 } + turn_penalty(u)
+            (u - u_now).abs()
+                + if beyond { 3.0 } else { 0.0 }
+                + turn_penalty(u)
+                + cramped_penalty(&tcp)
+                + extra(&goal)
         };
         let yaw = candidates(yaw_of(target), self.yaw_symmetry_rad)
             .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
@@ -676,6 +719,30 @@ mod tests {
         }
         assert!((wrap(3.0 * PI) - PI).abs() < 1e-12);
         assert!((wrap(-0.5) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_level_hand_with_its_wrist_against_the_robot_or_out_of_reach_is_cramped() {
+        let pointing = |at: [f64; 3], dir: Vector3<f64>| {
+            Pose::from_parts(
+                Translation3::new(at[0], at[1], at[2]),
+                UnitQuaternion::rotation_between(&Vector3::z(), &dir).unwrap(),
+            )
+        };
+        // Pointing forward at 0.4 m: the wrist 0.19 m from the base axis.
+        assert!(cramped_penalty(&pointing([0.4, 0.0, 0.2], Vector3::x())) > 0.0);
+        // Pointing sideways there: the wrist 0.45 m out.
+        assert_eq!(
+            cramped_penalty(&pointing([0.4, 0.0, 0.2], Vector3::y())),
+            0.0
+        );
+        // Pointing back at the robot from 0.6 m: the wrist 0.81 m out.
+        assert!(cramped_penalty(&pointing([0.6, 0.0, 0.2], -Vector3::x())) > 0.0);
+        // A hand pointing down is never.
+        assert_eq!(
+            cramped_penalty(&top_down(Vector3::new(0.1, 0.0, 0.2), 0.0)),
+            0.0
+        );
     }
 
     #[test]
