@@ -158,8 +158,9 @@ impl PlaceAxes {
 /// The tool is hung leaning 45° in its plane (its foot towards the robot): hanging straight
 /// down from the frame's arm (0.186 m over the table) its far end (0.2 m below the ring's
 /// centre) would be in the table. At 45° a face of the ring's octagon is on top, as hanging
-/// straight, which is the one way it passes over the hook (other turns interfere by up to
-/// 0.75 mm). Released, it swings down until its foot rests on the table.
+/// straight, which is the one way it passes over the hook (0.15 mm to spare above and below;
+/// a corner on top would interfere by 1.2 mm). Released, it swings down until its foot rests
+/// on the table.
 const HANG_TILT_SIN: f64 = std::f64::consts::FRAC_1_SQRT_2;
 const HANG_TILT_COS: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
@@ -430,8 +431,8 @@ impl TaskSkills {
                 // frame's arm from beyond its end: the tool upright (its x up, the ring on
                 // top), its plane across the arm (its z along the arm, the hand outside the
                 // end), the ring centred 6 mm over the arm's axis, where the arm with the hook
-                // at its end is centred (0.0195 tall against the ring's 0.0194 across its
-                // faces: it passes within the sim's 1 mm contact tolerance), then in to
+                // at its end is centred (0.0195 tall against the ring's 0.0198 across its
+                // faces: it passes with 0.15 mm above and below), then in to
                 // 0.0765 from the corner (between the grip and the hook) and let go: it drops
                 // onto the arm and hangs. The ring clears the hook's end with its centre
                 // 0.0183 beyond the anchor, and is past the hook 0.0037 beyond it.
