@@ -662,9 +662,20 @@ impl Pipeline {
         // ICP on the rest; the cost combines colour and fit; Hungarian picks the pairs.
         let t = Stamp::now();
         let inlier_d = p.pose.fine.inlier_distance_m;
+        // A model with a cluster that only it can claim (colour, size and height gates) and
+        // that has at least twice another cluster's points has its object there: its fit on
+        // the smaller one could only win by leaving the larger one to nobody (Tool Hang's
+        // stand model on the lying frame's cluster, 2.5 ms of coarse ICP that the coarse
+        // margins below then dropped; a fragment of the coffee machine split from its body).
+        let sizes: Vec<usize> = cluster_pts.iter().map(Vec::len).collect();
+        let skip = pairs_left_to_a_larger_exclusive_cluster(&gated, &sizes);
         let coarse: Vec<Option<CoarseFit>> = gated
             .iter()
-            .map(|&(ci, mi, _)| {
+            .zip(&skip)
+            .map(|(&(ci, mi, _), &skip)| {
+                if skip {
+                    return None;
+                }
                 coarse_fit_with(
                     &cluster_pts[ci],
                     &self.models[mi],
@@ -792,6 +803,24 @@ impl Pipeline {
     }
 }
 
+/// Per gated (cluster, model, colour distance) pair: whether the model has another gated
+/// cluster that no other model claims and that has at least twice this cluster's points
+/// (`sizes`, per cluster). See the comment where [`Pipeline`] uses it.
+fn pairs_left_to_a_larger_exclusive_cluster(
+    gated: &[(usize, usize, f64)],
+    sizes: &[usize],
+) -> Vec<bool> {
+    let claimants = |ci: usize| gated.iter().filter(|g| g.0 == ci).count();
+    gated
+        .iter()
+        .map(|&(ci, mi, _)| {
+            gated.iter().any(|&(cj, mj, _)| {
+                mj == mi && cj != ci && sizes[cj] >= 2 * sizes[ci] && claimants(cj) == 1
+            })
+        })
+        .collect()
+}
+
 /// Whether the estimate rests on the table (lowest point within `gap_m`) or on something: a
 /// point outside cluster `own` under the object's footprint, just below its lowest point.
 /// Height span of `points` over `table` (highest minus lowest signed distance), metres.
@@ -870,6 +899,30 @@ mod tests {
             x += 0.004;
         }
         idx
+    }
+
+    #[test]
+    fn a_model_is_not_fitted_to_a_small_cluster_when_a_large_one_is_its_alone() {
+        // Clusters 0 (1 000 points), 1 (400), 2 (600); models 0 and 1.
+        let sizes = [1000, 400, 600];
+        // Model 0 on clusters 0 and 1, model 1 on cluster 1: cluster 0 is model 0's alone.
+        let gated = [(0, 0, 0.0), (1, 0, 0.0), (1, 1, 0.0)];
+        assert_eq!(
+            pairs_left_to_a_larger_exclusive_cluster(&gated, &sizes),
+            [false, true, false]
+        );
+        // Model 1 may claim cluster 0 too: model 0's fit on cluster 1 stays.
+        let gated = [(0, 0, 0.0), (0, 1, 0.0), (1, 0, 0.0), (1, 1, 0.0)];
+        assert_eq!(
+            pairs_left_to_a_larger_exclusive_cluster(&gated, &sizes),
+            [false; 4]
+        );
+        // Not twice the points (600 vs 400): both stay.
+        let gated = [(2, 0, 0.0), (1, 0, 0.0)];
+        assert_eq!(
+            pairs_left_to_a_larger_exclusive_cluster(&gated, &sizes),
+            [false, false]
+        );
     }
 
     #[test]
