@@ -324,8 +324,24 @@ fn square_handoffs_keep_off_joint_limits_and_the_operator_inserts_the_nut() {
     }
 }
 
-/// Sweep of the operator's Square `attach` after the planner's hand-off for `TAMP_SWEEP_SEEDS`
-/// seeds (default 20) from seed 200; prints each trial and the mean.
+/// Regression: Coffee's default attach grasps held the pod with the finger tips 29 mm under
+/// its top, so the fingers met the holder's rim with the pod only 1.7 cm in; the scripted
+/// operator (like a person) lets go with it about 3.4 cm in, took each stop for a blocked
+/// insertion and backed off, and every HITL Coffee episode through the fleet harness ended
+/// in a 120 s human timeout. Default attach grasps now let the object go furthest into its
+/// target (a shallow grip of the pod's upper part).
+#[test]
+fn coffee_handoffs_let_the_operator_insert_the_pod_and_close_the_lid() {
+    for seed in [200, 201] {
+        let (r, _) = operator_after_handoff("coffee", seed, 1200);
+        assert!(r.success, "seed {seed}: {r:?}");
+        assert!(r.stats.blocked <= 2, "seed {seed}: {r:?}");
+    }
+}
+
+/// Sweep of the operator's `attach` after the planner's hand-off (task `TAMP_SWEEP_TASK`,
+/// default square) for `TAMP_SWEEP_SEEDS` seeds (default 20) from seed 200; prints each trial
+/// and the mean.
 #[test]
 #[ignore = "a sweep: run with --run-ignored all and look at the printed figures"]
 fn sweep_operator_after_handoff_square() {
@@ -333,9 +349,10 @@ fn sweep_operator_after_handoff_square() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(20);
+    let task = std::env::var("TAMP_SWEEP_TASK").unwrap_or_else(|_| "square".into());
     let mut steps = Vec::new();
     for seed in 200..200 + n {
-        let (r, _) = operator_after_handoff("square", seed, 600);
+        let (r, _) = operator_after_handoff(&task, seed, 2400);
         eprintln!(
             "seed {seed}: success {} effect {:?} done {:?} stats {:?}",
             r.success, r.effect_steps, r.done_steps, r.stats

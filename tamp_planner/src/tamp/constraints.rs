@@ -26,6 +26,19 @@ pub const DEFAULT_DELTA_M: f64 = 0.05;
 /// reaches the table).
 pub const SQUARE_MIN_HANDLE_REACH_M: f64 = 0.065;
 
+/// How far below the grasped face the finger tips of a *shallow* default attach grasp reach,
+/// metres: a person puts a pod into a cup holding it by its upper part (sim_robot's scripted
+/// operator: the pads' lower edges 12 mm under the pod's top), so the fingers stay above the
+/// rim while the pod goes in.
+pub const SHALLOW_GRIP_M: f64 = 0.012;
+
+/// Default attach grasps whose hand lets the object go this much less far down into its
+/// target than the best one are dropped, metres (see [`insertion_reach_m`]).
+pub const REACH_TIE_M: f64 = 0.002;
+
+/// Longest descent below the pre-attach pose that [`insertion_reach_m`] looks at, metres.
+pub const MAX_REACH_M: f64 = 0.2;
+
 /// One demonstrated (or default) pre-contact state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConstraintEntry {
@@ -326,6 +339,81 @@ fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
         .map_or(super::grasps::OPEN_FINGER_M, |(_, f)| f)
 }
 
+/// The hand's and the open fingers' collision spheres in the TCP frame (one Panda model per
+/// process), or `None` if the built-in Panda does not load.
+fn open_hand_in_tcp() -> Option<&'static [hitl_core::geometry::Sphere]> {
+    static HAND: std::sync::OnceLock<Option<Vec<hitl_core::geometry::Sphere>>> =
+        std::sync::OnceLock::new();
+    HAND.get_or_init(|| {
+        let panda = hitl_core::panda::Panda::load().ok()?;
+        let spheres = super::grasps::open_hand_spheres_in_tcp(&panda, &panda.collision);
+        (!spheres.is_empty()).then_some(spheres)
+    })
+    .as_deref()
+}
+
+/// The grasp `g` moved back along its approach so that the finger tips reach only
+/// [`SHALLOW_GRIP_M`] below the face it approaches (`None` when `g` is already within 3 mm of
+/// that).
+fn shallow_variant(
+    obj_shapes: &[(Pose, hitl_core::geometry::Shape)],
+    g: &GraspCandidate,
+) -> Option<Pose> {
+    let approach = g.approach_in_object();
+    let near = obj_shapes
+        .iter()
+        .map(|(p, sh)| sh.max_along(p, &(-approach)))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let tcp = g.tcp_t_obj.inverse().translation.vector;
+    let tips_depth = near + approach.dot(&tcp) + super::grasps::TCP_TO_TIP_M;
+    let shift = tips_depth - SHALLOW_GRIP_M;
+    (shift > 0.003).then(|| {
+        let obj_t_tcp = g.tcp_t_obj.inverse();
+        let moved = Pose::from_parts(
+            Translation3::from(obj_t_tcp.translation.vector - approach * shift),
+            obj_t_tcp.rotation,
+        );
+        moved.inverse()
+    })
+}
+
+/// How far (metres, up to [`MAX_REACH_M`], 1 mm resolution) the object held with `tcp_t_obj`
+/// can be lowered straight down (the target's −z) from `pre_attach` (its pose in the target's
+/// frame) before the open hand (`hand_in_tcp`) touches the target's shapes (target frame).
+pub fn insertion_reach_m(
+    target_shapes: &[(Pose, hitl_core::geometry::Shape)],
+    hand_in_tcp: &[hitl_core::geometry::Sphere],
+    pre_attach: &Pose,
+    tcp_t_obj: &Pose,
+) -> f64 {
+    let obj_t_tcp = tcp_t_obj.inverse();
+    let inv: Vec<Pose> = target_shapes.iter().map(|(p, _)| p.inverse()).collect();
+    let touches = |d: f64| {
+        let at = Translation3::new(0.0, 0.0, -d) * pre_attach * obj_t_tcp;
+        hand_in_tcp.iter().any(|sp| {
+            let c = at * sp.center;
+            target_shapes
+                .iter()
+                .zip(&inv)
+                .any(|((_, sh), pi)| sh.signed_distance(&(pi * c)) <= sp.radius_m)
+        })
+    };
+    // 5 mm scan, then 1 mm within the first step that touches.
+    let coarse = 0.005;
+    let mut d = 0.0;
+    while d < MAX_REACH_M {
+        if touches(d + coarse) {
+            let mut fine = d;
+            while fine + 0.001 <= d + coarse && !touches(fine + 0.001) {
+                fine += 0.001;
+            }
+            return fine;
+        }
+        d += coarse;
+    }
+    MAX_REACH_M
+}
+
 /// The documented defaults of a task, one action per `Attached(object, target)` goal:
 /// - `pre_attach`: the object upright (its initial region's `base_rpy`), its origin above the
 ///   target's origin (for Coffee: above the holder axis, `coffee_machine.holder_axis`), its
@@ -341,8 +429,29 @@ fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
 ///   the hand) (Square: only those on the handle at
 ///   least [`SQUARE_MIN_HANDLE_REACH_M`] from the nut's centre);
 /// - entries: every (pre_attach, attach_grasp) pair, so a uniform draw of an entry is a
-///   uniform draw of both.
+///   uniform draw of both; where the goal gives no `placement` (the human lowers the object
+///   straight into its target), only the pairs whose open hand lets the object go furthest
+///   down ([`insertion_reach_m`], ties within [`REACH_TIE_M`]), each top-down grasp also
+///   tried [`SHALLOW_GRIP_M`] deep (Coffee's pod by its upper part).
 pub fn default_constraints(task: &TaskDef) -> Constraints {
+    // Computed once per task definition (the reach scan takes milliseconds, a plan request
+    // of Square about three): a process plans the same few tasks over and over.
+    type Cache = std::sync::Mutex<Vec<(TaskDef, Constraints)>>;
+    static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
+    let cache = CACHE.get_or_init(Default::default);
+    if let Ok(c) = cache.lock() {
+        if let Some((_, hit)) = c.iter().find(|(t, _)| t == task) {
+            return hit.clone();
+        }
+    }
+    let computed = compute_default_constraints(task);
+    if let Ok(mut c) = cache.lock() {
+        c.push((task.clone(), computed.clone()));
+    }
+    computed
+}
+
+fn compute_default_constraints(task: &TaskDef) -> Constraints {
     let mut actions = Vec::new();
     for (object, target) in task.attachments() {
         let Some(obj) = task.object(&object) else {
@@ -414,6 +523,44 @@ pub fn default_constraints(task: &TaskDef) -> Constraints {
                     attach_grasp: g.tcp_t_obj,
                     finger_m: g.finger_m,
                 });
+            }
+        }
+        // Where the human lowers the object straight into its target (no `placement`: Square,
+        // Stack Three, Coffee), only the grasps that let it go furthest down before the open
+        // hand meets the target, shallow ones included (Coffee: with the deep grasp the
+        // fingers met the holder's rim with the pod 1.7 cm in; the scripted operator, and a
+        // person, expect to let go with it 3.4 cm in, so every insertion was retried until the
+        // gate's 120 s ran out).
+        if task.attach_placements(&object, &target).is_none() {
+            if let (Some(t), Some(hand)) = (task.object(&target), open_hand_in_tcp()) {
+                let target_shapes = t.shapes_at(&joints);
+                let obj_shapes = obj.shapes_at(&joints);
+                let mut all = Vec::new();
+                for pre in &pres {
+                    for g in &grasps {
+                        let shallow = shallow_variant(&obj_shapes, g);
+                        for (tcp_t_obj, finger_m) in std::iter::once(g.tcp_t_obj)
+                            .chain(shallow)
+                            .map(|x| (x, g.finger_m))
+                        {
+                            let reach = insertion_reach_m(&target_shapes, hand, pre, &tcp_t_obj);
+                            all.push((
+                                reach,
+                                ConstraintEntry {
+                                    pre_attach: *pre,
+                                    attach_grasp: tcp_t_obj,
+                                    finger_m,
+                                },
+                            ));
+                        }
+                    }
+                }
+                let best = all.iter().map(|(r, _)| *r).fold(0.0, f64::max);
+                entries = all
+                    .into_iter()
+                    .filter(|(r, _)| *r >= best - REACH_TIE_M)
+                    .map(|(_, e)| e)
+                    .collect();
             }
         }
         if !entries.is_empty() {
