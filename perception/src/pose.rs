@@ -41,7 +41,8 @@ pub struct PreparedModel {
     /// symmetry (`None` for spin-symmetric models).
     pub footprint: Option<Footprint>,
     /// Rotations about the model's z axis (quarter turns) that are not among its symmetries
-    /// but map its points onto themselves within [`NEAR_SYMMETRY_MAX_MEAN_M`] on average: a
+    /// but map its points onto themselves within [`NEAR_SYMMETRY_MAX_MEAN_M`] on average, or
+    /// map at least [`NEAR_SYMMETRY_MIN_FRACTION`] of them within it (the square nut's ring): a
     /// fit and its turn by one of them score alike on fitness (Tool Hang's wrench turned end
     /// for end: its rings are 35 and 30 mm across), so [`refine_pose`] fits both and keeps
     /// the one with the smaller two-way residual ([`two_way_residual`]).
@@ -53,6 +54,11 @@ pub struct PreparedModel {
 
 /// See [`PreparedModel::near_symmetries`], metres.
 pub const NEAR_SYMMETRY_MAX_MEAN_M: f64 = 0.002;
+/// A quarter turn that maps at least this fraction of the model's points within
+/// [`NEAR_SYMMETRY_MAX_MEAN_M`] of the model is a near-symmetry too: the square nut's ring
+/// (about three quarters of its surface) is 4-fold, only its handle tells the turns apart,
+/// and a fit locked onto the ring at the wrong quarter turn scores as well on fitness.
+pub const NEAR_SYMMETRY_MIN_FRACTION: f64 = 0.7;
 
 fn near_symmetries(model: &ObjectModel, target: &IcpTarget) -> Vec<UnitQuaternion<f64>> {
     if model.symmetry.z_fold().is_none() || model.points.is_empty() {
@@ -71,17 +77,20 @@ fn near_symmetries(model: &ObjectModel, target: &IcpTarget) -> Vec<UnitQuaternio
         if known {
             continue;
         }
-        let (mut sum, mut n) = (0.0, 0usize);
+        let (mut sum, mut n, mut onto) = (0.0, 0usize, 0usize);
         for p in model.points.iter().step_by(stride) {
             let w = q * crate::util::v64(*p);
             let (_, d2) = target
                 .tree
                 .nearest([w.x as f32, w.y as f32, w.z as f32])
                 .unwrap_or((0, 0.0));
-            sum += f64::from(d2).sqrt();
+            let d = f64::from(d2).sqrt();
+            sum += d;
             n += 1;
+            onto += usize::from(d <= NEAR_SYMMETRY_MAX_MEAN_M);
         }
-        if sum / (n.max(1) as f64) <= NEAR_SYMMETRY_MAX_MEAN_M {
+        let n = n.max(1) as f64;
+        if sum / n <= NEAR_SYMMETRY_MAX_MEAN_M || onto as f64 / n >= NEAR_SYMMETRY_MIN_FRACTION {
             out.push(q);
         }
     }
@@ -1108,8 +1117,29 @@ pub fn refine_pose(
             params,
             tau,
         );
-        for s in &model.near_symmetries {
-            let init = Isometry3::from_parts(Translation3::identity(), s.inverse()) * r.transform;
+        // With several (the nut's three quarter turns), only the turn whose residual is the
+        // smallest before refining is refined.
+        let turned = |s: &UnitQuaternion<f64>| {
+            Isometry3::from_parts(Translation3::identity(), s.inverse()) * r.transform
+        };
+        let candidates: Vec<Isometry3<f64>> = if model.near_symmetries.len() == 1 {
+            vec![turned(&model.near_symmetries[0])]
+        } else {
+            model
+                .near_symmetries
+                .iter()
+                .map(|s| {
+                    let t = turned(s);
+                    let res =
+                        two_way_residual(cluster, &tree, model, &t, camera_world, params, tau);
+                    (res, t)
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|(_, t)| t)
+                .into_iter()
+                .collect()
+        };
+        for init in candidates {
             let alt = icp(
                 cluster,
                 &model.target,
@@ -1365,6 +1395,26 @@ mod tests {
             truth.rotation.to_rotation_matrix().matrix(),
         );
         assert!(dt < 0.002 && dr < 0.03, "{dt} m, {dr} rad");
+    }
+
+    #[test]
+    fn the_nut_ring_quarter_turns_are_near_symmetries_and_the_ring_alone_has_none() {
+        // With its handle the nut has 2 symmetries; its quarter turns map the ring (about three
+        // quarters of the points) onto itself, so they are checked after the fine fit.
+        let nut = PreparedModel::new(ObjectModel::square_nut("nut", [0; 3], true, 0.0025));
+        assert_eq!(nut.model.symmetry.rotations.len(), 2);
+        assert_eq!(nut.near_symmetries.len(), 3);
+        // The ring alone: its quarter turns are symmetries, nothing is left to check.
+        let ring = PreparedModel::new(ObjectModel::square_nut("ring", [0; 3], false, 0.0025));
+        assert!(ring.near_symmetries.is_empty());
+        // A 4 x 2 cm box's quarter turn maps well under 70 % of it onto itself.
+        let slab = PreparedModel::new(ObjectModel::cuboid(
+            "slab",
+            [0.04, 0.02, 0.01],
+            [0; 3],
+            0.0025,
+        ));
+        assert!(slab.near_symmetries.is_empty());
     }
 
     #[test]
