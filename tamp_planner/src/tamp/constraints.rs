@@ -37,7 +37,7 @@ pub const SHALLOW_GRIP_M: f64 = 0.012;
 pub const REACH_TIE_M: f64 = 0.002;
 
 /// Longest descent below the pre-attach pose that [`insertion_reach_m`] looks at, metres.
-pub const MAX_REACH_M: f64 = 0.2;
+pub const MAX_REACH_M: f64 = 0.3;
 
 /// One demonstrated (or default) pre-contact state.
 #[derive(Debug, Clone, PartialEq)]
@@ -339,17 +339,16 @@ fn finger_for_grasp(obj: &hitl_core::task::ObjectDef, tcp_t_obj: &Pose) -> f64 {
         .map_or(super::grasps::OPEN_FINGER_M, |(_, f)| f)
 }
 
-/// The hand's and the open fingers' collision spheres in the TCP frame (one Panda model per
-/// process), or `None` if the built-in Panda does not load.
-fn open_hand_in_tcp() -> Option<&'static [hitl_core::geometry::Sphere]> {
-    static HAND: std::sync::OnceLock<Option<Vec<hitl_core::geometry::Sphere>>> =
-        std::sync::OnceLock::new();
-    HAND.get_or_init(|| {
-        let panda = hitl_core::panda::Panda::load().ok()?;
-        let spheres = super::grasps::open_hand_spheres_in_tcp(&panda, &panda.collision);
-        (!spheres.is_empty()).then_some(spheres)
-    })
-    .as_deref()
+/// The hand's and the fingers' collision spheres in the TCP frame with each finger
+/// `finger_m` open (the built-in Panda, loaded once per process), or `None` if it does not
+/// load.
+fn hand_in_tcp(finger_m: f64) -> Option<Vec<hitl_core::geometry::Sphere>> {
+    static PANDA: std::sync::OnceLock<Option<hitl_core::panda::Panda>> = std::sync::OnceLock::new();
+    let panda = PANDA
+        .get_or_init(|| hitl_core::panda::Panda::load().ok())
+        .as_ref()?;
+    let spheres = super::grasps::hand_spheres_in_tcp(panda, &panda.collision, finger_m);
+    (!spheres.is_empty()).then_some(spheres)
 }
 
 /// The grasp `g` moved back along its approach so that the finger tips reach only
@@ -379,7 +378,8 @@ fn shallow_variant(
 
 /// How far (metres, up to [`MAX_REACH_M`], 1 mm resolution) the object held with `tcp_t_obj`
 /// can be lowered straight down (the target's −z) from `pre_attach` (its pose in the target's
-/// frame) before the open hand (`hand_in_tcp`) touches the target's shapes (target frame).
+/// frame) before the hand (`hand_in_tcp`, the TCP frame) touches the target's shapes
+/// (target frame).
 pub fn insertion_reach_m(
     target_shapes: &[(Pose, hitl_core::geometry::Shape)],
     hand_in_tcp: &[hitl_core::geometry::Sphere],
@@ -430,9 +430,9 @@ pub fn insertion_reach_m(
 ///   least [`SQUARE_MIN_HANDLE_REACH_M`] from the nut's centre);
 /// - entries: every (pre_attach, attach_grasp) pair, so a uniform draw of an entry is a
 ///   uniform draw of both; where the goal gives no `placement` (the human lowers the object
-///   straight into its target), only the pairs whose open hand lets the object go furthest
-///   down ([`insertion_reach_m`], ties within [`REACH_TIE_M`]), each top-down grasp also
-///   tried [`SHALLOW_GRIP_M`] deep (Coffee's pod by its upper part).
+///   straight into its target), only the pairs whose hand, closed on the object, lets it go
+///   furthest down ([`insertion_reach_m`], ties within [`REACH_TIE_M`]), a grasp moved to a
+///   [`SHALLOW_GRIP_M`]-deep grip where that goes further (Coffee's pod by its upper part).
 pub fn default_constraints(task: &TaskDef) -> Constraints {
     // Computed once per task definition (the reach scan takes milliseconds, a plan request
     // of Square about three): a process plans the same few tasks over and over.
@@ -526,41 +526,64 @@ fn compute_default_constraints(task: &TaskDef) -> Constraints {
             }
         }
         // Where the human lowers the object straight into its target (no `placement`: Square,
-        // Stack Three, Coffee), only the grasps that let it go furthest down before the open
-        // hand meets the target, shallow ones included (Coffee: with the deep grasp the
+        // Stack Three, Coffee), only the grasps that let it go furthest down before the hand,
+        // closed on it, meets the target, a grasp moved to a shallow grip where that goes
+        // further (Coffee: with the deep grasp the
         // fingers met the holder's rim with the pod 1.7 cm in; the scripted operator, and a
         // person, expect to let go with it 3.4 cm in, so every insertion was retried until the
         // gate's 120 s ran out).
         if task.attach_placements(&object, &target).is_none() {
-            if let (Some(t), Some(hand)) = (task.object(&target), open_hand_in_tcp()) {
+            if let Some(t) = task.object(&target) {
                 let target_shapes = t.shapes_at(&joints);
+                let target_low = target_shapes
+                    .iter()
+                    .map(|(p, sh)| -sh.max_along(p, &(-up)))
+                    .fold(f64::INFINITY, f64::min);
                 let obj_shapes = obj.shapes_at(&joints);
+                let mut hands: Vec<(f64, Option<Vec<hitl_core::geometry::Sphere>>)> = Vec::new();
                 let mut all = Vec::new();
-                for pre in &pres {
-                    for g in &grasps {
-                        let shallow = shallow_variant(&obj_shapes, g);
-                        for (tcp_t_obj, finger_m) in std::iter::once(g.tcp_t_obj)
-                            .chain(shallow)
-                            .map(|x| (x, g.finger_m))
-                        {
-                            let reach = insertion_reach_m(&target_shapes, hand, pre, &tcp_t_obj);
-                            all.push((
-                                reach,
-                                ConstraintEntry {
-                                    pre_attach: *pre,
-                                    attach_grasp: tcp_t_obj,
-                                    finger_m,
-                                },
-                            ));
+                for g in &grasps {
+                    let hand = match hands.iter().find(|(f, _)| *f == g.finger_m) {
+                        Some((_, h)) => h.clone(),
+                        None => {
+                            let h = hand_in_tcp(g.finger_m);
+                            hands.push((g.finger_m, h.clone()));
+                            h
                         }
+                    };
+                    let Some(hand) = hand else { continue };
+                    let shallow = shallow_variant(&obj_shapes, g);
+                    for pre in &pres {
+                        // No deeper than the object's lowest point down to the target's lowest
+                        // (Square: the nut on the table round the peg's foot).
+                        let needed = (pre.translation.vector.z + obj_low - target_low).max(0.0);
+                        let reach = |grip: &Pose| {
+                            insertion_reach_m(&target_shapes, &hand, pre, grip).min(needed)
+                        };
+                        let deep = reach(&g.tcp_t_obj);
+                        // The shallow grip only where it lets the object go further in.
+                        let (grip, r) = match shallow.map(|s| (s, reach(&s))) {
+                            Some((s, rs)) if rs > deep + REACH_TIE_M => (s, rs),
+                            _ => (g.tcp_t_obj, deep),
+                        };
+                        all.push((
+                            r,
+                            ConstraintEntry {
+                                pre_attach: *pre,
+                                attach_grasp: grip,
+                                finger_m: g.finger_m,
+                            },
+                        ));
                     }
                 }
-                let best = all.iter().map(|(r, _)| *r).fold(0.0, f64::max);
-                entries = all
-                    .into_iter()
-                    .filter(|(r, _)| *r >= best - REACH_TIE_M)
-                    .map(|(_, e)| e)
-                    .collect();
+                if all.len() == entries.len() {
+                    let best = all.iter().map(|(r, _)| *r).fold(0.0, f64::max);
+                    entries = all
+                        .into_iter()
+                        .filter(|(r, _)| *r >= best - REACH_TIE_M)
+                        .map(|(_, e)| e)
+                        .collect();
+                }
             }
         }
         if !entries.is_empty() {
@@ -576,5 +599,92 @@ fn compute_default_constraints(task: &TaskDef) -> Constraints {
         delta_m: DEFAULT_DELTA_M,
         actions,
         source: ConstraintSource::Defaults,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn task(name: &str) -> TaskDef {
+        hitl_core::task::builtin(name).unwrap().unwrap()
+    }
+
+    /// How far below the object's top (its upright resting pose) the finger tips of `grasp`
+    /// reach, metres.
+    fn tips_below_top(t: &TaskDef, object: &str, grasp: &Pose) -> f64 {
+        let obj = t.object(object).unwrap();
+        let top = obj
+            .shapes_at(&t.initial_joint_positions())
+            .iter()
+            .map(|(p, s)| s.max_along(p, &Vector3::z()))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let tcp_z = grasp.inverse().translation.vector.z;
+        top - (tcp_z - super::super::grasps::TCP_TO_TIP_M)
+    }
+
+    #[test]
+    fn coffee_default_attach_grasps_hold_the_pod_by_its_upper_part() {
+        let t = task("coffee");
+        let c = compute_default_constraints(&t);
+        let entries = &c.actions[0].entries;
+        assert!(!entries.is_empty());
+        for e in entries {
+            let d = tips_below_top(&t, "coffee_pod", &e.attach_grasp);
+            assert!(
+                (d - SHALLOW_GRIP_M).abs() < 1e-6,
+                "tips {d} m below the pod's top, not {SHALLOW_GRIP_M}"
+            );
+        }
+        // The deep grips are gone: the hand meets the holder's rim sooner with them.
+        let hand = hand_in_tcp(entries[0].finger_m).unwrap();
+        let machine = t.object("coffee_machine").unwrap();
+        let shapes = machine.shapes_at(&t.initial_joint_positions());
+        let e = &entries[0];
+        let shallow = insertion_reach_m(&shapes, &hand, &e.pre_attach, &e.attach_grasp);
+        let deep_grasp = grasp_candidates(t.object("coffee_pod").unwrap())
+            .into_iter()
+            .find(|g| g.approach_in_object().z < -0.9)
+            .unwrap();
+        let deep = insertion_reach_m(&shapes, &hand, &e.pre_attach, &deep_grasp.tcp_t_obj);
+        assert!(shallow > deep + 0.01, "shallow {shallow} m, deep {deep} m");
+        eprintln!(
+            "coffee: {} entries, reach shallow {shallow:.3} m, deep {deep:.3} m",
+            entries.len()
+        );
+    }
+
+    #[test]
+    fn square_defaults_drop_only_the_grasps_whose_hand_meets_the_peg_first() {
+        // Of the top-down handle grasps, those tilted towards the nut have the hand meet the
+        // peg's top 12.6 cm down, with the nut still 12 cm over the table: dropped. Every
+        // other pair stays, unchanged (no shallow variant: it gets no further).
+        let t = task("square");
+        let c = compute_default_constraints(&t);
+        let entries = &c.actions[0].entries;
+        let grasps = grasp_candidates(t.object("square_nut").unwrap());
+        for e in entries {
+            assert!(grasps.iter().any(|g| g.tcp_t_obj == e.attach_grasp));
+        }
+        let nut = t.object("square_nut").unwrap();
+        let upright = nut.initial.as_ref().unwrap().base_rotation();
+        let pairs = 4 * grasps
+            .iter()
+            .filter(|g| (upright * (g.tcp_t_obj.inverse().rotation * Vector3::z())).z < -0.9)
+            .filter(|g| {
+                let p = g.tcp_t_obj.inverse().translation.vector;
+                p.x >= SQUARE_MIN_HANDLE_REACH_M && p.y.abs() < 0.005
+            })
+            .count();
+        assert_eq!((entries.len(), pairs), (16, 24));
+        let peg = t.object("square_peg").unwrap();
+        let shapes = peg.shapes_at(&t.initial_joint_positions());
+        let hand = hand_in_tcp(entries[0].finger_m).unwrap();
+        for e in entries {
+            let r = insertion_reach_m(&shapes, &hand, &e.pre_attach, &e.attach_grasp);
+            assert!(r > 0.2, "kept a grasp reaching only {r} m");
+        }
+        // The cache hands out the same constraints.
+        assert_eq!(default_constraints(&t), c);
     }
 }

@@ -70,8 +70,19 @@ pub fn open_hand_spheres_in_tcp(
     panda: &hitl_core::panda::Panda,
     robot: &hitl_core::collision::RobotCollisionModel,
 ) -> Vec<hitl_core::geometry::Sphere> {
+    hand_spheres_in_tcp(panda, robot, OPEN_FINGER_M)
+}
+
+/// The hand's and the fingers' collision spheres in the `panda_hand_tcp` frame with each
+/// finger `finger_m` open (0 … [`OPEN_FINGER_M`]; e.g. a grasp's `finger_m`: the hand as it
+/// holds the object).
+pub fn hand_spheres_in_tcp(
+    panda: &hitl_core::panda::Panda,
+    robot: &hitl_core::collision::RobotCollisionModel,
+    finger_m: f64,
+) -> Vec<hitl_core::geometry::Sphere> {
     let model = robot.model();
-    let Ok(q) = panda.configuration(&hitl_core::panda::READY, OPEN_FINGER_M) else {
+    let Ok(q) = panda.configuration(&hitl_core::panda::READY, finger_m) else {
         return Vec::new();
     };
     let mut poses = vec![Pose::identity(); model.links().len()];
