@@ -54,6 +54,9 @@ pub struct PreparedModel {
 
 /// See [`PreparedModel::near_symmetries`], metres.
 pub const NEAR_SYMMETRY_MAX_MEAN_M: f64 = 0.002;
+/// Of several near-symmetries, the best turned fit is refined only if its two-way residual
+/// before refining is at most this many times the fit's own ([`refine_pose`]).
+pub const NEAR_SYMMETRY_REFINE_RATIO: f64 = 1.5;
 /// A quarter turn that maps at least this fraction of the model's points within
 /// [`NEAR_SYMMETRY_MAX_MEAN_M`] of the model is a near-symmetry too: the square nut's ring
 /// (about three quarters of its surface) is 4-fold, only its handle tells the turns apart,
@@ -117,21 +120,22 @@ pub fn two_way_residual(
     let (mut fwd, mut nf) = (0.0, 0usize);
     for q in cluster.iter().step_by(cs) {
         let m = model_from_world * Point3::from(crate::util::v64(*q));
-        let (_, d2) = model
+        // Truncated at τ: a search bounded by it gives the same sum, faster.
+        let d2 = model
             .target
             .tree
-            .nearest([m.x as f32, m.y as f32, m.z as f32])
-            .unwrap_or((0, f32::INFINITY));
-        fwd += f64::from(d2).min(tau2);
+            .nearest_within([m.x as f32, m.y as f32, m.z as f32], tau2 as f32)
+            .map_or(tau2, |(_, d2)| f64::from(d2));
+        fwd += d2.min(tau2);
         nf += 1;
     }
     let world_from_model = model_from_world.inverse();
     let (mut rev, mut nr) = (0.0, 0usize);
     for w in camera_facing_points(model, &world_from_model, camera_world, params, 800) {
-        let (_, d2) = cluster_tree
-            .nearest([w.x as f32, w.y as f32, w.z as f32])
-            .unwrap_or((0, f32::INFINITY));
-        rev += f64::from(d2).min(tau2);
+        let d2 = cluster_tree
+            .nearest_within([w.x as f32, w.y as f32, w.z as f32], tau2 as f32)
+            .map_or(tau2, |(_, d2)| f64::from(d2));
+        rev += d2.min(tau2);
         nr += 1;
     }
     fwd / nf.max(1) as f64 + rev / nr.max(1) as f64
@@ -1117,8 +1121,11 @@ pub fn refine_pose(
             params,
             tau,
         );
-        // With several (the nut's three quarter turns), only the turn whose residual is the
-        // smallest before refining is refined.
+        // With several (the nut's three quarter turns, which map its ring exactly onto itself,
+        // so a turned fit is aligned but for the handle), only the turn whose residual is the
+        // smallest before refining is refined, and only if that residual is within
+        // `NEAR_SYMMETRY_REFINE_RATIO` of the fit's own: a handle seen where the fit has none
+        // costs the turn far more.
         let turned = |s: &UnitQuaternion<f64>| {
             Isometry3::from_parts(Translation3::identity(), s.inverse()) * r.transform
         };
@@ -1135,6 +1142,7 @@ pub fn refine_pose(
                     (res, t)
                 })
                 .min_by(|a, b| a.0.total_cmp(&b.0))
+                .filter(|(res, _)| *res <= NEAR_SYMMETRY_REFINE_RATIO * best_res)
                 .map(|(_, t)| t)
                 .into_iter()
                 .collect()
