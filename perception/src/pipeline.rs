@@ -101,6 +101,12 @@ pub struct PipelineParams {
     pub min_fitness: f64,
     /// Below this coverage the pose is flagged `Occluded`.
     pub min_coverage: f64,
+    /// Two touching objects of nearly one colour are one cluster (Tool Hang's moved stand
+    /// and the lying frame): a model left without a cluster is fitted to the points of a
+    /// cluster assigned to another model that lie farther than this from that model's fit
+    /// (at least `dbscan.min_cluster_size` of them, within this model's gates), and kept
+    /// only with a fit of at least `min_fitness` and `min_coverage`. `0` disables it, metres.
+    pub shared_cluster_residual_m: f64,
 }
 
 impl Default for PipelineParams {
@@ -125,6 +131,7 @@ impl Default for PipelineParams {
             support_gap_m: Some(0.015),
             min_fitness: 0.75,
             min_coverage: 0.3,
+            shared_cluster_residual_m: 0.008,
         }
     }
 }
@@ -783,6 +790,18 @@ impl Pipeline {
                 }
             }
         }
+        if p.shared_cluster_residual_m > 0.0 {
+            self.fit_models_left_in_shared_clusters(
+                &mut objects,
+                &cluster_pts,
+                &clusters,
+                &model_spans,
+                &plane.plane,
+                camera,
+                &objects_cloud,
+                &labels,
+            );
+        }
         tm.set(|s| &mut s.pose_ms, t.elapsed());
         tm.set(|s| &mut s.total_ms, start.elapsed());
         let counts = StageCounts {
@@ -800,6 +819,141 @@ impl Pipeline {
             plane,
             timings: tm,
         })
+    }
+}
+
+impl Pipeline {
+    /// See [`PipelineParams::shared_cluster_residual_m`]: each model still `Missing` is tried
+    /// on what the fitted models leave of their clusters.
+    #[allow(clippy::too_many_arguments)] // The per-frame state of `estimate_world`, read only.
+    fn fit_models_left_in_shared_clusters(
+        &self,
+        objects: &mut [ObjectEstimate],
+        cluster_pts: &[Vec<[f32; 3]>],
+        clusters: &[ClusterInfo],
+        model_spans: &[f64],
+        table: &crate::plane::Plane,
+        camera: &Vector3<f64>,
+        cloud: &Cloud,
+        labels: &[Option<usize>],
+    ) {
+        let p = &self.params;
+        let d2 = (p.shared_cluster_residual_m * p.shared_cluster_residual_m) as f32;
+        for mi in 0..self.models.len() {
+            if objects[mi].status != ObjectStatus::Missing {
+                continue;
+            }
+            let m = &self.models[mi];
+            let mut best: Option<(PoseEstimate, usize, f64)> = None;
+            for (mj, other) in objects.iter().enumerate() {
+                let (Some(ci), Some(pose)) = (other.cluster, other.world_from_model) else {
+                    continue;
+                };
+                let cd = f64::from(clusters[ci].color.distance_to(m.model.color_rgb));
+                if mj == mi || cd > p.color_gate {
+                    continue;
+                }
+                // The cluster's points the other model's fit does not explain.
+                let model_from_world = pose.inverse();
+                let rest: Vec<[f32; 3]> = cluster_pts[ci]
+                    .iter()
+                    .copied()
+                    .filter(|q| {
+                        let l = model_from_world * nalgebra::Point3::from(crate::util::v64(*q));
+                        self.models[mj]
+                            .target
+                            .tree
+                            .nearest_within([l.x as f32, l.y as f32, l.z as f32], d2)
+                            .is_none()
+                    })
+                    .collect();
+                if rest.len() < p.dbscan.min_cluster_size.max(6) {
+                    continue;
+                }
+                let n = rest.len() as f64;
+                let c = rest
+                    .iter()
+                    .fold(Vector3::zeros(), |a, q| a + crate::util::v64(*q))
+                    / n;
+                let extent = rest
+                    .iter()
+                    .map(|q| (crate::util::v64(*q) - c).norm())
+                    .fold(0.0, f64::max);
+                let span = height_span(rest.iter().copied(), table);
+                if extent > p.max_extent_ratio * m.radius_m + p.voxel_size_m
+                    || span > 2.0 * model_spans[mi] + p.max_span_margin_m
+                {
+                    continue;
+                }
+                let prior = self.priors.get(mi).copied().flatten();
+                let Ok(coarse) =
+                    coarse_fit_with(&rest, m, table, camera, &p.pose, prior.as_slice())
+                else {
+                    continue;
+                };
+                let Ok(fit) = refine_pose(&rest, m, &coarse, table, camera, &p.pose) else {
+                    continue;
+                };
+                // Each point of the cluster within twice the residual distance of this fit
+                // goes to the nearer of the two fits (where the objects touch both are near),
+                // and this model's fit is refined on its share; twice.
+                let near = |model: &PreparedModel, world_from_model: &Isometry3<f64>, q, d2| {
+                    let l =
+                        world_from_model.inverse() * nalgebra::Point3::from(crate::util::v64(q));
+                    model
+                        .target
+                        .tree
+                        .nearest_within([l.x as f32, l.y as f32, l.z as f32], d2)
+                        .map_or(f32::INFINITY, |(_, d)| d)
+                };
+                let mut fit = fit;
+                for _ in 0..2 {
+                    let share: Vec<[f32; 3]> = cluster_pts[ci]
+                        .iter()
+                        .copied()
+                        .filter(|&q| {
+                            let own = near(m, &fit.world_from_model, q, 4.0 * d2);
+                            own.is_finite() && own < near(&self.models[mj], &pose, q, 4.0 * d2)
+                        })
+                        .collect();
+                    let start = CoarseFit {
+                        ranked: vec![(
+                            1.0,
+                            crate::icp::IcpResult {
+                                transform: fit.world_from_model.inverse(),
+                                fitness: fit.fitness,
+                                inlier_rmse_m: fit.inlier_rmse_m,
+                                iterations: 0,
+                                converged: fit.converged,
+                            },
+                        )],
+                    };
+                    match refine_pose(&share, m, &start, table, camera, &p.pose) {
+                        Ok(f) => fit = f,
+                        Err(_) => break,
+                    }
+                }
+                let supported = p
+                    .support_gap_m
+                    .is_none_or(|gap| supported(&fit, m, table, cloud, labels, usize::MAX, gap));
+                if supported
+                    && fit.fitness >= p.min_fitness
+                    && fit.coverage >= p.min_coverage
+                    && best.is_none_or(|(b, _, _)| fit.fitness > b.fitness)
+                {
+                    best = Some((fit, ci, cd));
+                }
+            }
+            if let Some((fit, ci, cd)) = best {
+                let o = &mut objects[mi];
+                o.status = ObjectStatus::Detected;
+                o.world_from_model = Some(fit.world_from_model);
+                o.confidence = fit.confidence(p.pose.fine.inlier_distance_m);
+                o.fit = Some(fit);
+                o.cluster = Some(ci);
+                o.color_distance = Some(cd);
+            }
+        }
     }
 }
 
@@ -899,6 +1053,85 @@ mod tests {
             x += 0.004;
         }
         idx
+    }
+
+    #[test]
+    fn two_touching_objects_of_one_colour_in_one_cluster_are_both_found() {
+        use crate::model::{pose_xyz_yaw, Part, Shape};
+        use crate::render::{look_at, render, DepthNoise, Intrinsics, RenderObject, RenderScene};
+        let rgb = [180, 140, 70];
+        let tower = [0.03, 0.03, 0.08];
+        let slab = [0.03, 0.015, 0.015];
+        let object = |label: &str, half: [f64; 3], pose| RenderObject {
+            label: label.into(),
+            parts: vec![Part::at(
+                Shape::Box {
+                    half_extents_m: half,
+                },
+                [0.0; 3],
+            )],
+            pose_world: pose,
+            color_rgb: rgb,
+        };
+        // The slab lies against the tower's +x face; a noise-free render, seen from where
+        // both objects show two side faces.
+        let truth = [
+            pose_xyz_yaw([0.0, 0.0, 0.88], 0.2),
+            pose_xyz_yaw([0.0, 0.0, 0.815], 0.2) * Isometry3::translation(0.06, 0.0, 0.0),
+        ];
+        let scene = RenderScene {
+            table_top_z_m: 0.8,
+            table_center_xy_m: [0.0, 0.0],
+            table_size_xy_m: [0.8, 0.8],
+            table_thickness_m: 0.05,
+            table_color_rgb: [190, 180, 150],
+            floor_z_m: None,
+            floor_color_rgb: [0; 3],
+            objects: vec![
+                object("tower", tower, truth[0]),
+                object("slab", slab, truth[1]),
+            ],
+            light_direction_world: Vector3::new(0.3, 0.2, 1.0),
+            ambient: 0.5,
+        };
+        let camera = look_at([0.7, 0.6, 1.4], [0.0, 0.0, 0.8]);
+        let out = render(
+            &scene,
+            &Intrinsics::from_fovy(320, 240, 0.9),
+            &camera,
+            &DepthNoise::none(),
+            1,
+        );
+        let models = vec![
+            ObjectModel::cuboid("tower", tower, rgb, 0.0025),
+            ObjectModel::cuboid("slab", slab, rgb, 0.0025),
+        ];
+        let table = TablePrior {
+            top_z_m: 0.8,
+            center_xy_m: [0.0, 0.0],
+            size_xy_m: [0.8, 0.8],
+        };
+        let run = |params: PipelineParams| {
+            Pipeline::new(models.clone(), params)
+                .estimate(&out.cloud, &camera, &table)
+                .unwrap()
+        };
+        let est = run(PipelineParams::default());
+        assert_eq!(est.clusters.len(), 1, "one cluster: {:?}", est.clusters);
+        assert_eq!(est.objects[1].cluster, Some(0));
+        for (o, t) in est.objects.iter().zip(&truth) {
+            assert_eq!(o.status, ObjectStatus::Detected, "{o:?}");
+            let p = o.world_from_model.unwrap();
+            let dt = (p.translation.vector - t.translation.vector).norm();
+            assert!(dt < 0.003, "{}: {dt} m", o.model_id);
+        }
+        // Without the second pass the slab has no cluster of its own.
+        let est = run(PipelineParams {
+            shared_cluster_residual_m: 0.0,
+            ..PipelineParams::default()
+        });
+        assert_eq!(est.objects[0].status, ObjectStatus::Detected);
+        assert_eq!(est.objects[1].status, ObjectStatus::Missing);
     }
 
     #[test]
