@@ -20,6 +20,10 @@ pub const L1_TRANSLATION_M: f64 = 0.005;
 pub const L1_ROTATION_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
 /// Ground-truth objects with a smaller visible fraction count as occluded.
 pub const OCCLUDED_BELOW_VISIBLE_FRACTION: f64 = 0.5;
+/// In [`visible_fractions`], a pixel where the scene's own cloud is this much nearer than the
+/// rendered object counts as hidden by something the render lacks (the robot, a joint link),
+/// metres: well above the depth noise (3σ ≈ 8 mm at 1.2 m).
+pub const HIDDEN_BY_UNMODELLED_M: f64 = 0.02;
 
 /// How one ground-truth object was estimated.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -141,7 +145,12 @@ pub struct TaskSceneResult {
 }
 
 /// Visible fraction of each task object (in `models.objects` order) seen from the scene's
-/// camera, by a noise-free render of the table and the models at their true poses.
+/// camera, by a noise-free render of the table and the models at their true poses: the pixels
+/// where the object is the nearest surface over the pixels whose ray hits it at all. When the
+/// scene's cloud is organised on the same pixel grid, a pixel where that cloud is more than
+/// [`HIDDEN_BY_UNMODELLED_M`] nearer than the rendered object counts as hidden too (by what
+/// the render lacks: the robot, the coffee machine's lid); a pixel without a return there
+/// (dropout, grazing angle) does not.
 pub fn visible_fractions(models: &TaskModels, scene: &TaskScene<'_>) -> Vec<f64> {
     let objects: Vec<RenderObject> = models
         .objects
@@ -178,8 +187,30 @@ pub fn visible_fractions(models: &TaskModels, scene: &TaskScene<'_>) -> Vec<f64>
         &DepthNoise::none(),
         0,
     );
+    let mut visible = out.visible_pixels.clone();
+    let cloud = scene.cloud;
+    if cloud.len() == out.cloud.len() && cloud.width * cloud.height == cloud.len() {
+        let camera_from_cloud = scene.world_from_camera.inverse() * scene.world_from_cloud;
+        for (i, k) in out.pixel_objects.iter().enumerate() {
+            let Some(k) = *k else { continue };
+            if !cloud.is_finite(i) {
+                continue;
+            }
+            let seen = camera_from_cloud * nalgebra::Point3::from(crate::util::v64(cloud.point(i)));
+            if seen.z < f64::from(out.cloud.point(i)[2]) - HIDDEN_BY_UNMODELLED_M {
+                visible[k] -= 1;
+            }
+        }
+    }
     (0..models.objects.len())
-        .map(|k| out.visible_fraction(k))
+        .map(|k| {
+            let f = out.footprint_pixels[k];
+            if f == 0 {
+                0.0
+            } else {
+                visible[k] as f64 / f as f64
+            }
+        })
         .collect()
 }
 
@@ -233,4 +264,80 @@ pub fn evaluate_task_scene(
         })
         .collect();
     Ok(TaskSceneResult { estimate, objects })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{pose_xyz_yaw, Part, Shape};
+
+    #[test]
+    fn what_the_scene_cloud_shows_in_front_of_an_object_hides_it() {
+        // Stack Three's cubes; a wall the models lack (as the robot is) stands in front of
+        // cube A in the "simulator's" cloud.
+        let task = hitl_core::task::builtin("stack_three").unwrap().unwrap();
+        let models = crate::task::default_task_models(&task).unwrap();
+        let mut truth = BTreeMap::new();
+        for (k, o) in models.objects.iter().enumerate() {
+            let y = -0.1 + 0.1 * k as f64;
+            truth.insert(o.name.clone(), pose_xyz_yaw([0.0, y, 0.82], 0.0));
+        }
+        let camera = crate::render::look_at([1.0, 0.0, 1.45], [0.0, 0.0, 0.8]);
+        let fov_y_rad = 0.8;
+        let render_with = |wall: bool| {
+            let mut objects: Vec<RenderObject> = models
+                .objects
+                .iter()
+                .map(|o| RenderObject {
+                    label: o.name.clone(),
+                    parts: o.model.parts.clone(),
+                    pose_world: o.model_pose(&truth[&o.name]),
+                    color_rgb: o.model.color_rgb,
+                })
+                .collect();
+            if wall {
+                // Halfway between the camera and cube A (y = −0.1): a 6 cm wide slab.
+                objects.push(RenderObject {
+                    label: "wall".into(),
+                    parts: vec![Part::at(
+                        Shape::Box {
+                            half_extents_m: [0.005, 0.03, 0.1],
+                        },
+                        [0.0; 3],
+                    )],
+                    pose_world: pose_xyz_yaw([0.5, -0.05, 1.14], 0.0),
+                    color_rgb: [50, 50, 50],
+                });
+            }
+            let scene = RenderScene {
+                table_top_z_m: models.table.top_z_m,
+                table_center_xy_m: models.table.center_xy_m,
+                table_size_xy_m: models.table.size_xy_m,
+                table_thickness_m: 0.05,
+                table_color_rgb: [191, 178, 153],
+                floor_z_m: None,
+                floor_color_rgb: [0; 3],
+                objects,
+                light_direction_world: Vector3::z(),
+                ambient: 1.0,
+            };
+            let intrinsics = Intrinsics::from_fovy(160, 120, fov_y_rad);
+            render(&scene, &intrinsics, &camera, &DepthNoise::none(), 0).cloud
+        };
+        let fractions = |cloud: &Cloud| {
+            let scene = TaskScene {
+                cloud,
+                world_from_cloud: camera,
+                world_from_camera: camera,
+                fov_y_rad,
+                truth_world: &truth,
+            };
+            visible_fractions(&models, &scene)
+        };
+        let clear = fractions(&render_with(false));
+        let hidden = fractions(&render_with(true));
+        assert!(clear.iter().all(|&f| f > 0.95), "{clear:?}");
+        assert!(hidden[0] < 0.5, "{hidden:?}");
+        assert!(hidden[1] > 0.95 && hidden[2] > 0.95, "{hidden:?}");
+    }
 }

@@ -149,6 +149,8 @@ pub struct RenderOutput {
     pub visible_pixels: Vec<usize>,
     /// Pixels whose ray hits each object at all (its unoccluded footprint).
     pub footprint_pixels: Vec<usize>,
+    /// Per pixel (the cloud's order): the object that is the nearest surface there, if any.
+    pub pixel_objects: Vec<Option<usize>>,
 }
 
 impl RenderOutput {
@@ -323,6 +325,7 @@ pub fn render(
     }
     let mut visible = vec![0usize; objects.len()];
     let mut footprint = vec![0usize; objects.len()];
+    let mut pixel_objects = Vec::with_capacity(w * h);
     for v in 0..h {
         for u in 0..w {
             let dc = Vector3::new(
@@ -369,6 +372,7 @@ pub fn render(
             }
             let mut point = [f32::NAN; 3];
             let mut rgb = [0u8; 3];
+            pixel_objects.push(best.and_then(|b| b.3));
             if let Some((t, n, albedo, obj)) = best {
                 if let Some(k) = obj {
                     visible[k] += 1;
@@ -402,6 +406,7 @@ pub fn render(
         cloud,
         visible_pixels: visible,
         footprint_pixels: footprint,
+        pixel_objects,
     }
 }
 
