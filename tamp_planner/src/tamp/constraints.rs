@@ -376,6 +376,30 @@ fn shallow_variant(
     })
 }
 
+/// Least clearance between the hand and the target with the object at its attached
+/// placement kept by the default entries of tasks with placements, metres.
+pub const ATTACHED_HAND_CLEARANCE_M: f64 = 0.001;
+
+/// Smallest clearance (metres; negative: penetration) between the hand (`hand_in_tcp`, TCP
+/// frame) holding the object with `tcp_t_obj` at `obj_in_target` and the target's shapes
+/// (target frame).
+pub fn hand_clearance_m(
+    target_shapes: &[(Pose, hitl_core::geometry::Shape)],
+    hand_in_tcp: &[hitl_core::geometry::Sphere],
+    obj_in_target: &Pose,
+    tcp_t_obj: &Pose,
+) -> f64 {
+    let at = obj_in_target * tcp_t_obj.inverse();
+    let mut least = f64::INFINITY;
+    for sp in hand_in_tcp {
+        let c = at * sp.center;
+        for (p, sh) in target_shapes {
+            least = least.min(sh.signed_distance(&(p.inverse() * c)) - sp.radius_m);
+        }
+    }
+    least
+}
+
 /// How far (metres, up to [`MAX_REACH_M`], 1 mm resolution) the object held with `tcp_t_obj`
 /// can be lowered straight down (the target's −z) from `pre_attach` (its pose in the target's
 /// frame) before the hand (`hand_in_tcp`, the TCP frame) touches the target's shapes
@@ -584,6 +608,38 @@ fn compute_default_constraints(task: &TaskDef) -> Constraints {
                         .map(|(_, e)| e)
                         .collect();
                 }
+            }
+        }
+        // Where the goal gives placements (Three Piece Assembly, Tool Hang): only the entries
+        // whose hand, closed on the object, stays clear of the target with the object at its
+        // attached placement, where the human lets go (before: 152 of Tool Hang's 328 frame
+        // entries had the fingers 2-7 mm into the stand's column there, 272 of piece 2's 520
+        // into piece 1 by up to 18 mm, and the operator's insertion from such a hand-off was
+        // blocked until the gate's 120 s ran out). All are kept if none is clear.
+        if let (Some(list), Some(t)) = (
+            task.attach_placements(&object, &target),
+            task.object(&target),
+        ) {
+            let target_shapes = t.shapes_at(&joints);
+            let clear: Vec<bool> = entries
+                .iter()
+                .map(|e| {
+                    let attached = list.iter().find(|p| {
+                        hitl_core::se3::pose_distance(&p.pre_attach, &e.pre_attach).position_m
+                            < 1e-9
+                    });
+                    match (attached, hand_in_tcp(e.finger_m)) {
+                        (Some(p), Some(hand)) => {
+                            hand_clearance_m(&target_shapes, &hand, &p.attached, &e.attach_grasp)
+                                >= ATTACHED_HAND_CLEARANCE_M
+                        }
+                        _ => true,
+                    }
+                })
+                .collect();
+            if clear.iter().any(|c| *c) {
+                let mut k = clear.iter();
+                entries.retain(|_| *k.next().unwrap_or(&true));
             }
         }
         if !entries.is_empty() {
