@@ -743,4 +743,40 @@ mod tests {
         // The cache hands out the same constraints.
         assert_eq!(default_constraints(&t), c);
     }
+
+    #[test]
+    fn placement_defaults_keep_the_hand_clear_of_the_target_where_the_human_lets_go() {
+        // Regression: the Tool Hang frame handed over with the fingers round its grip so low
+        // that, with the rod in the column, they were 2-7 mm into the column; the scripted
+        // operator's insertion from such hand-offs was blocked (Tool Hang Broad seed 401).
+        for (name, object, least_dropped) in [
+            ("tool_hang", "frame", 100),
+            ("three_piece_assembly", "piece_2", 200),
+        ] {
+            let t = task(name);
+            let c = compute_default_constraints(&t);
+            let ac = c.for_object(object).unwrap();
+            let list = t.attach_placements(&ac.object, &ac.target).unwrap();
+            let target = t.object(&ac.target).unwrap();
+            let shapes = target.shapes_at(&t.initial_joint_positions());
+            let grasps = grasp_candidates(t.object(object).unwrap()).len();
+            assert!(
+                ac.entries.len() + least_dropped <= list.len() * grasps,
+                "{name}: {} entries",
+                ac.entries.len()
+            );
+            for e in &ac.entries {
+                let p = list
+                    .iter()
+                    .find(|p| {
+                        hitl_core::se3::pose_distance(&p.pre_attach, &e.pre_attach).position_m
+                            < 1e-9
+                    })
+                    .unwrap();
+                let hand = hand_in_tcp(e.finger_m).unwrap();
+                let c = hand_clearance_m(&shapes, &hand, &p.attached, &e.attach_grasp);
+                assert!(c >= ATTACHED_HAND_CLEARANCE_M, "{name}: {c} m");
+            }
+        }
+    }
 }
