@@ -499,3 +499,197 @@ fn tool_hang_replans_after_the_operator_inserts_the_frame() {
         assert!(plan.steps[0].trajectory.is_none());
     }
 }
+
+/// Executes `plan` on `sim` up to its first human action (joint trajectories on the joint
+/// position controller, then the gripper commands), asserting that no step is blocked.
+fn execute_plan_until_human(sim: &mut Simulator, plan: &tamp_planner::tamp::TaskPlan, what: &str) {
+    sim.switch_controllers(
+        &["joint_position_controller".to_string()],
+        &["osc_controller".to_string()],
+        sim_robot::Strictness::BestEffort,
+    )
+    .unwrap();
+    for step in plan.steps.iter().take_while(|s| !s.is_human) {
+        if let Some(tr) = &step.trajectory {
+            for pt in &tr.points {
+                sim.command_joint_positions(&pt.positions).unwrap();
+                let r = sim.step();
+                assert!(
+                    r.arm_blocked_by.is_none(),
+                    "{what}: {} blocked by {:?}",
+                    step.name,
+                    r.arm_blocked_by
+                );
+            }
+        }
+        let c = match step.gripper_after {
+            GripperAfter::Unchanged => continue,
+            GripperAfter::Open => -1.0,
+            GripperAfter::Close => 1.0,
+        };
+        sim.command_gripper(&[c]).unwrap();
+        for _ in 0..40 {
+            sim.step();
+        }
+    }
+}
+
+/// The scripted operator node's seed for its `n`-th hand-off (n = 1, 2, ...) of an episode
+/// of seed `seed` (a copy of the node's private mix).
+fn handoff_seed(seed: u64, n: u64) -> u64 {
+    let mut z = seed ^ n.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Three Piece Assembly (`task`, seed `seed`) through both human steps as the fleet harness
+/// runs it: plan 1 (seed) executed to the hand-off of piece 1, the scripted operator inserting
+/// it into the base (until it lets go and says done), the gate's replan (seed + 1, with
+/// `Attached(piece_1, base)`) executed to the hand-off of piece 2, the operator putting piece 2
+/// on piece 1. Returns the second trial and how far piece 1 moved between the replan and
+/// the hand-off of piece 2, m.
+fn three_piece_second_step(
+    task: &str,
+    seed: u64,
+    max_steps: u64,
+) -> (sim_robot::operator::trial::TrialResult, f64) {
+    use sim_robot::operator::trial::{observe as observe_human, run_trial, use_osc};
+    use sim_robot::operator::{HumanModel, NeededAction, Phase, ScriptedOperator};
+    let mut sim = Simulator::builtin(SimConfig::default(), task, seed, NoiseLevel::None).unwrap();
+    for _ in 0..5 {
+        sim.step();
+    }
+    let planner = TampPlanner::new(None).unwrap();
+    let plan = planner
+        .plan(
+            task,
+            &observe(&sim),
+            &PlanOptions {
+                seed,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(
+        plan.status,
+        PlanStatus::Solved,
+        "seed {seed}: {}",
+        plan.message
+    );
+    execute_plan_until_human(&mut sim, &plan, &format!("seed {seed} plan 1"));
+    let def = sim.task().clone();
+    // As the gate ends the segment: `Attached(piece_1, base)` holds and the human has let go.
+    let mut human =
+        ScriptedOperator::new(def.clone(), HumanModel::default(), handoff_seed(seed, 1)).unwrap();
+    use_osc(&mut sim).unwrap();
+    human.hand_off(NeededAction::Attach, sim.time_s());
+    let mut released = None;
+    for step in 0..2400 {
+        let o = observe_human(&sim).unwrap();
+        if o.holding.iter().any(|l| l == "Attached(piece_1, base)")
+            && matches!(human.phase(), Phase::Retreat | Phase::Check | Phase::Done)
+        {
+            released = Some(step);
+            break;
+        }
+        let cmd = human.step(&o);
+        let t = sim.time_s();
+        sim.command_twist(&cmd.twist, t).unwrap();
+        sim.command_gripper(&[cmd.gripper]).unwrap();
+        sim.step();
+    }
+    assert!(released.is_some(), "seed {seed}: piece 1 not inserted");
+    let mut obs = observe(&sim);
+    obs.attached = vec![("piece_1".to_string(), "base".to_string())];
+    let plan2 = planner
+        .plan(
+            task,
+            &obs,
+            &PlanOptions {
+                seed: seed + 1,
+                ..PlanOptions::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(
+        plan2.status,
+        PlanStatus::Solved,
+        "seed {seed}: {}",
+        plan2.message
+    );
+    execute_plan_until_human(&mut sim, &plan2, &format!("seed {seed} plan 2"));
+    let mut human =
+        ScriptedOperator::new(def, HumanModel::default(), handoff_seed(seed, 2)).unwrap();
+    let i1 = sim.world().object_index("piece_1").unwrap();
+    let piece_1_now = sim.task().robot_base.pose().inverse() * sim.world().object_pose(i1);
+    let knocked_m =
+        (piece_1_now.translation.vector - obs.objects["piece_1"].translation.vector).norm();
+    let r = run_trial(
+        &mut sim,
+        &mut human,
+        NeededAction::Attach,
+        Some(("piece_2", "piece_1")),
+        max_steps,
+    )
+    .unwrap();
+    (r, knocked_m)
+}
+
+/// Sweep of [`three_piece_second_step`] (task `TAMP_SWEEP_TASK`, default
+/// three_piece_assembly_broad) over `TAMP_SWEEP_SEEDS` seeds (default 100) from
+/// `TAMP_SWEEP_FIRST` (default 10400); prints the failures and the count.
+#[test]
+#[ignore = "a sweep: run with --run-ignored all and look at the printed figures"]
+fn sweep_three_piece_second_step() {
+    let var = |k: &str, d: u64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
+    let (n, first) = (var("TAMP_SWEEP_SEEDS", 100), var("TAMP_SWEEP_FIRST", 10400));
+    let task =
+        std::env::var("TAMP_SWEEP_TASK").unwrap_or_else(|_| "three_piece_assembly_broad".into());
+    let mut ok = 0;
+    let mut steps = Vec::new();
+    for seed in first..first + n {
+        let r = std::panic::catch_unwind(|| three_piece_second_step(&task, seed, 2400));
+        match r {
+            Ok((r, _)) if r.success => {
+                ok += 1;
+                steps.extend(r.effect_steps);
+            }
+            Ok((r, knocked_m)) => {
+                eprintln!("seed {seed}: piece 1 moved {knocked_m:.4} m before the hand-off; {r:?}")
+            }
+            Err(_) => eprintln!("seed {seed}: panicked (before piece 2)"),
+        }
+    }
+    let mean = steps.iter().sum::<u64>() as f64 / steps.len().max(1) as f64;
+    eprintln!("{task}: piece 2 on in {ok} of {n}, mean {mean:.1} steps to the effect");
+}
+
+/// Regression (fleet harness, Three Piece Assembly Broad seed 10401): piece 2 was handed over
+/// aligned with piece 1, but the scripted operator's estimate of its wrist's turn (from the
+/// hand's yaw and the arm's heading) put the last joint, really 0.31 rad from its lower limit,
+/// at the other end of its travel: staying counted as out of the comfortable range, so the
+/// human turned a quarter turn the other way, ran the joint into its limit 0.29 rad in, went
+/// down 17 degrees off and was blocked on piece 1's knob until the 120 s timeout. Seed 10512:
+/// the hand a hair across the estimate's cut from its goal, the turn to it counted as a full
+/// turn, and the human turned the same wrong way. Seed 10309: the same on piece 1's
+/// insertion. A small turn from where the hand is now is taken as the small turn it is.
+#[test]
+fn three_piece_broad_operator_does_not_turn_the_wrist_into_its_limit() {
+    for seed in [10401u64, 10512, 10309] {
+        let (r, knocked_m) = three_piece_second_step("three_piece_assembly_broad", seed, 600);
+        assert!(
+            knocked_m < 0.002,
+            "seed {seed}: piece 1 moved {knocked_m} m"
+        );
+        assert!(r.success, "seed {seed}: {r:?}");
+        assert_eq!(r.stats.blocked, 0, "seed {seed}: {r:?}");
+        let steps = r.effect_steps.unwrap();
+        assert!(steps < 100, "seed {seed}: {steps} steps to put piece 2 on");
+    }
+}

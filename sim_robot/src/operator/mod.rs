@@ -536,8 +536,10 @@ impl ScriptedOperator {
             .current_target_frame(obs)
             .map_or(0.0, |t| skills::yaw_of(&t));
         let turn = |y: f64| {
-            (hand_turn(&skills::top_down(obs.ee_pose.translation.vector, y))
-                - hand_turn(&obs.ee_pose))
+            skills::turn_between(
+                hand_turn(&obs.ee_pose),
+                hand_turn(&skills::top_down(obs.ee_pose.translation.vector, y)),
+            )
             .abs()
         };
         let flipped = skills::wrap(yaw + std::f64::consts::PI);
@@ -687,7 +689,7 @@ impl ScriptedOperator {
         // (Only for a hand pointing down or nearly: the turn is the hand's yaw.)
         let level = |p: &Pose| (p.rotation * Vector3::x()).z.abs() < 0.7;
         let turn = if level(goal) && level(&obs.ee_pose) {
-            hand_turn(goal) - hand_turn(&obs.ee_pose)
+            skills::turn_between(hand_turn(&obs.ee_pose), hand_turn(goal))
         } else {
             0.0
         };

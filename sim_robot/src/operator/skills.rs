@@ -32,9 +32,38 @@ pub(crate) fn hand_turn(tcp: &Pose) -> f64 {
     u
 }
 
-/// Cost of a hand turn outside the comfortable range.
-fn turn_penalty(u: f64) -> f64 {
-    if u < HAND_TURN_RANGE_RAD.0 || u > HAND_TURN_RANGE_RAD.1 {
+/// A turn of the hand by at most this from where it is now is within the last joint's reach
+/// wherever the hand is: TAMP's hand-offs keep 0.3 rad from every joint limit
+/// (`HANDOFF_LIMIT_MARGIN_RAD`), and [`HAND_TURN_RANGE_RAD`] keeps 0.2-0.3 rad from the
+/// joint's, rad.
+const SMALL_TURN_RAD: f64 = 0.2;
+
+/// The turn of the hand from [`hand_turn`] `u_now` to `u`, rad: `u − u_now`, except that a
+/// small turn across the cut (the two a hair either side of it: 2π apart as numbers) is the
+/// small turn it is. [`hand_turn`] estimates the last joint from the hand's yaw and the arm's
+/// heading, which the other joints put up to about 0.6 rad off, so near the cut it cannot
+/// tell the two ends of the last joint's travel apart; a small turn, though, is a small turn
+/// either way.
+pub(crate) fn turn_between(u_now: f64, u: f64) -> f64 {
+    let short = wrap(u - u_now);
+    if short.abs() <= SMALL_TURN_RAD {
+        short
+    } else {
+        u - u_now
+    }
+}
+
+/// Cost of turning the hand to `u` from `u_now` ([`hand_turn`] values): the turn, and a
+/// penalty for a turn out of the comfortable range unless it is small. (Near the cut
+/// [`hand_turn`] can put a hand at one end of the last joint's travel, 0.3 rad from its lower
+/// limit, at the other: staying where it was handed over counted as out of range, and the
+/// human turned a quarter turn the other way, into the joint's limit; with the hand a hair
+/// across the cut from its goal, staying counted as a full turn. Three Piece Assembly Broad,
+/// seeds 10401 and 10512, piece 2 handed over aligned with piece 1.)
+fn turn_cost(u: f64, u_now: f64) -> f64 {
+    let turn = turn_between(u_now, u).abs();
+    let out = u < HAND_TURN_RANGE_RAD.0 || u > HAND_TURN_RANGE_RAD.1;
+    turn + if out && turn > SMALL_TURN_RAD {
         10.0
     } else {
         0.0
@@ -589,7 +618,7 @@ impl GraspSpec {
         let u_now = hand_turn(tcp_now);
         let cost = |yaw: f64| {
             let u = hand_turn(&top_down(at, yaw));
-            (u - u_now).abs() + turn_penalty(u)
+            turn_cost(u, u_now)
         };
         let yaw = candidates(yaw_of(object), self.yaw_symmetry_rad)
             .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
@@ -693,9 +722,8 @@ impl PlaceSpec {
             let tcp = goal * object_to_tcp;
             let u = hand_turn(&tcp);
             let beyond = tcp.translation.x - goal.translation.x > 0.03;
-            (u - u_now).abs()
+            turn_cost(u, u_now)
                 + if beyond { 3.0 } else { 0.0 }
-                + turn_penalty(u)
                 + cramped_penalty(&tcp)
                 + extra(&goal)
         };
@@ -720,6 +748,26 @@ mod tests {
         }
         assert!((wrap(3.0 * PI) - PI).abs() < 1e-12);
         assert!((wrap(-0.5) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_small_turn_is_small_across_the_cut_and_never_out_of_range() {
+        // Two hands 0.01 rad apart either side of the cut (heading 0).
+        let at = Vector3::new(0.5, 0.0, 0.2);
+        let (a, b) = (
+            hand_turn(&top_down(at, HAND_TURN_CUT_RAD - 0.005)),
+            hand_turn(&top_down(at, HAND_TURN_CUT_RAD + 0.005)),
+        );
+        assert!((a - b).abs() > 6.0, "{a} {b}: the estimate is 2 pi apart");
+        assert!((turn_between(a, b) - 0.01).abs() < 1e-9);
+        assert!((turn_between(b, a) + 0.01).abs() < 1e-9);
+        // A large turn keeps its way round (the one that stays in the joint's travel).
+        assert!((turn_between(-1.0, 3.0) - 4.0).abs() < 1e-12);
+        // Staying out of the comfortable range costs the (small) turn only; a large turn out
+        // of it is penalized.
+        assert!(turn_cost(-2.3, -2.31) < 0.02);
+        assert!(turn_cost(-2.3, -0.7) > 10.0);
+        assert!(turn_cost(-0.7, -2.3) < 2.0);
     }
 
     #[test]
