@@ -324,6 +324,26 @@ fn square_handoffs_keep_off_joint_limits_and_the_operator_inserts_the_nut() {
     }
 }
 
+/// Regression (fleet harness, Tool Hang Broad seed 400): the scripted operator inserted the
+/// frame a quarter turn away from the hand-off's turn (it preferred a less cramped wrist), so
+/// the replan after the insertion found no tool hand-off within 2 s (seeds 400, 403: TAMP had
+/// handed the frame over at the one turn from which the tool's is reachable). In `attach` the
+/// operator now keeps TAMP's turn; the replan solves.
+#[test]
+fn tool_hang_broad_operator_inserts_the_frame_at_the_handed_over_turn() {
+    for seed in [400u64, 403] {
+        let (inserted, plan) = tool_hang_replan_after_frame("tool_hang_broad", seed);
+        assert!(inserted.is_some(), "seed {seed}: frame not inserted");
+        let plan = plan.unwrap_or_else(|e| panic!("seed {seed}: replan refused: {e}"));
+        assert_eq!(
+            plan.status,
+            PlanStatus::Solved,
+            "seed {seed}: {}",
+            plan.message
+        );
+    }
+}
+
 /// Regression: Coffee's default attach grasps held the pod with the finger tips 29 mm under
 /// its top, so the fingers met the holder's rim with the pod only 1.7 cm in; the scripted
 /// operator (like a person) lets go with it about 3.4 cm in, took each stop for a blocked
@@ -374,6 +394,7 @@ fn sweep_operator_after_handoff_square() {
 /// Returns the operator's steps to the insertion (`None`: not inserted in 2400 steps, the
 /// gate's 120 s) and the replan.
 fn tool_hang_replan_after_frame(
+    task: &str,
     seed: u64,
 ) -> (
     Option<u64>,
@@ -381,7 +402,7 @@ fn tool_hang_replan_after_frame(
 ) {
     use sim_robot::operator::trial::{observe as observe_human, use_osc};
     use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator};
-    let (mut sim, _, _) = execute_until_human("tool_hang", seed);
+    let (mut sim, _, _) = execute_until_human(task, seed);
     let def = sim.task().clone();
     let mut human = ScriptedOperator::new(def, HumanModel::default(), seed).unwrap();
     use_osc(&mut sim).unwrap();
@@ -415,7 +436,7 @@ fn tool_hang_replan_after_frame(
         .collect();
     let planner = TampPlanner::new(None).unwrap();
     let plan = planner.plan(
-        "tool_hang",
+        task,
         &obs,
         &PlanOptions {
             seed: seed + 1,
@@ -475,7 +496,7 @@ fn tool_hang_replan_after_frame(
 #[test]
 fn tool_hang_replans_after_the_operator_inserts_the_frame() {
     for seed in [200u64, 201, 10200] {
-        let (inserted, plan) = tool_hang_replan_after_frame(seed);
+        let (inserted, plan) = tool_hang_replan_after_frame("tool_hang", seed);
         let steps = inserted.unwrap_or_else(|| panic!("seed {seed}: frame not inserted"));
         assert!(steps < 400, "seed {seed}: {steps} steps to insert");
         let plan = plan.unwrap_or_else(|e| panic!("seed {seed}: replan refused: {e}"));

@@ -627,7 +627,21 @@ impl ScriptedOperator {
         let t = self.current_target(obs)?;
         let rel = self.grasp?;
         let later = self.later_place_cost();
-        let goal = p.object_goal_with(&o, &rel, &t, dz_m, self.aim, self.aim_yaw, &later);
+        // In `full_teleop` the human also keeps the wrist uncramped; in `attach` TAMP chose
+        // the hand-off's turn (Tool Hang's frame: the one from which the tool's hand-off is
+        // reachable) and checked the descent from it, so the human keeps that turn: turning
+        // away from it for a less cramped wrist left the replan after the insertion with no
+        // tool hand-off (Tool Hang Broad seeds 400, 403, 410).
+        let full = self.action == Some(NeededAction::FullTeleop);
+        let cost = |g: &Pose| {
+            later(g)
+                + if full {
+                    skills::cramped_penalty(&(g * rel))
+                } else {
+                    0.0
+                }
+        };
+        let goal = p.object_goal_with(&o, &rel, &t, dz_m, self.aim, self.aim_yaw, &cost);
         Some(goal * rel)
     }
 

@@ -685,12 +685,15 @@ impl PlaceSpec {
         aim: Vector3<f64>,
         aim_yaw: f64,
     ) -> Pose {
-        self.object_goal_with(object, object_to_tcp, target, dz_m, aim, aim_yaw, &|_| 0.0)
+        let cramped = |goal: &Pose| cramped_penalty(&(goal * object_to_tcp));
+        self.object_goal_with(object, object_to_tcp, target, dz_m, aim, aim_yaw, &cramped)
     }
 
-    /// [`Self::object_goal`] with `extra` added to the cost of each symmetric yaw, given the
-    /// object's goal pose at that yaw (what the yaw means for a later step: where Tool Hang's
-    /// frame points its arm decides how the tool is hung on it).
+    /// [`Self::object_goal`] with `extra` instead of its cramped-hand cost
+    /// ([`cramped_penalty`]) added to the cost of each symmetric yaw, given the object's goal
+    /// pose at that yaw (what the yaw means for a later step: where Tool Hang's frame points
+    /// its arm decides how the tool is hung on it; in `attach` the hand-off's turn is TAMP's,
+    /// so the operator adds no cramped cost there).
     #[allow(clippy::too_many_arguments)] // object_goal's arguments and the extra cost.
     pub fn object_goal_with(
         &self,
@@ -722,10 +725,7 @@ impl PlaceSpec {
             let tcp = goal * object_to_tcp;
             let u = hand_turn(&tcp);
             let beyond = tcp.translation.x - goal.translation.x > 0.03;
-            turn_cost(u, u_now)
-                + if beyond { 3.0 } else { 0.0 }
-                + cramped_penalty(&tcp)
-                + extra(&goal)
+            turn_cost(u, u_now) + if beyond { 3.0 } else { 0.0 } + extra(&goal)
         };
         let yaw = candidates(yaw_of(target), self.yaw_symmetry_rad)
             .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
