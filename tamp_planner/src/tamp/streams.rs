@@ -490,34 +490,21 @@ impl<'a> Streams<'a> {
                 continue;
             };
             let order = self.entry_order(&o, ac.entries.len());
-            let grasps: Vec<Pose> = order.iter().map(|&i| ac.entries[i].attach_grasp).collect();
-            let found = round_robin_by_approach(&order, &grasps)
-                .into_iter()
-                .take(ONTO_ATTACHED_PROBE_ENTRIES)
-                .find_map(|i| {
-                    let e = &ac.entries[i];
-                    let g = GraspValue {
-                        id: 0,
-                        object: o.clone(),
-                        tcp_t_obj: e.attach_grasp,
-                        finger_m: e.finger_m,
-                        entry: Some(i),
-                    };
-                    let w = held_world(self.task, &self.scene.world, &self.scene.joints, &g)?;
-                    let pre = target * e.pre_attach;
-                    let q = self.handoff_conf(
-                        &w,
-                        &o,
-                        &t,
-                        &g,
-                        &pre,
-                        self.seed ^ hash_str(&format!("handoff-probe/{o}/{i}")),
-                    )?;
-                    Some((i, pre, e.attach_grasp, q))
-                });
-            if let Some((i, pre, grasp, q)) = found {
-                self.preferred_entries.entry(o.clone()).or_default().push(i);
-                self.probed_handoffs.insert((o, i), (pre, grasp, q));
+            let found = self.first_reachable_handoff(
+                &o,
+                ac,
+                &target,
+                &order,
+                ONTO_ATTACHED_PROBE_ENTRIES,
+                "handoff-probe",
+            );
+            if let Some(h) = found {
+                self.preferred_entries
+                    .entry(o.clone())
+                    .or_default()
+                    .push(h.entry);
+                self.probed_handoffs
+                    .insert((o, h.entry), (h.pre, h.grasp, h.q));
             }
         }
     }
@@ -583,15 +570,31 @@ impl<'a> Streams<'a> {
             .into_iter()
             .filter(|&i| self.nominal_turn(t, i, list) == Some(k))
             .collect();
+        self.first_reachable_handoff(t, ac, &target, &order, OWN_PROBE_ENTRIES, "own-probe")
+    }
+
+    /// The first of `order` (entries of `ac`, `object`'s constraints, tried round robin over
+    /// their approach directions, at most `take`) whose hand-off onto `ac.target` at
+    /// `target` (base frame) has a configuration passing every check of
+    /// `pre-attach-kinematics`; `salt` names the probe in the IK seeds.
+    fn first_reachable_handoff(
+        &self,
+        object: &str,
+        ac: &super::constraints::AttachConstraints,
+        target: &Pose,
+        order: &[usize],
+        take: usize,
+        salt: &str,
+    ) -> Option<OwnHandoff> {
         let grasps: Vec<Pose> = order.iter().map(|&i| ac.entries[i].attach_grasp).collect();
-        round_robin_by_approach(&order, &grasps)
+        round_robin_by_approach(order, &grasps)
             .into_iter()
-            .take(OWN_PROBE_ENTRIES)
+            .take(take)
             .find_map(|i| {
                 let e = &ac.entries[i];
                 let g = GraspValue {
                     id: 0,
-                    object: t.to_string(),
+                    object: object.to_string(),
                     tcp_t_obj: e.attach_grasp,
                     finger_m: e.finger_m,
                     entry: Some(i),
@@ -600,11 +603,11 @@ impl<'a> Streams<'a> {
                 let pre = target * e.pre_attach;
                 let q = self.handoff_conf(
                     &w,
-                    t,
+                    object,
                     &ac.target,
                     &g,
                     &pre,
-                    self.seed ^ hash_str(&format!("own-probe/{t}/{i}")),
+                    self.seed ^ hash_str(&format!("{salt}/{object}/{i}")),
                 )?;
                 Some(OwnHandoff {
                     entry: i,
