@@ -200,35 +200,7 @@ fn execute_until_human(task: &str, seed: u64) -> (Simulator, usize, hitl_core::s
         ) => (o.clone(), p.pose),
         other => panic!("attach args {other:?}"),
     };
-    for step in plan.steps.iter().take(human) {
-        if let Some(tr) = &step.trajectory {
-            for p in &tr.points {
-                sim.command_joint_positions(&p.positions).unwrap();
-                let r = sim.step();
-                assert!(
-                    r.arm_blocked_by.is_none(),
-                    "{} blocked by {:?}",
-                    step.name,
-                    r.arm_blocked_by
-                );
-            }
-        }
-        let c = match step.gripper_after {
-            GripperAfter::Unchanged => continue,
-            GripperAfter::Open => -1.0,
-            GripperAfter::Close => 1.0,
-        };
-        sim.command_gripper(&[c]).unwrap();
-        let mut last = sim.joint_state().position[7];
-        for _ in 0..40 {
-            sim.step();
-            let f = sim.joint_state().position[7];
-            if (f - last).abs() < 1e-6 {
-                break;
-            }
-            last = f;
-        }
-    }
+    execute_plan_until_human(&mut sim, &plan, task, GripperWait::FingersSettle);
     let i = sim.world().object_index(&object).unwrap();
     (sim, i, pre_attach)
 }
@@ -521,9 +493,23 @@ fn tool_hang_replans_after_the_operator_inserts_the_frame() {
     }
 }
 
+/// How long [`execute_plan_until_human`] lets the gripper move after a gripper command.
+#[derive(Clone, Copy)]
+enum GripperWait {
+    /// Until the fingers stop (at most 40 control steps).
+    FingersSettle,
+    /// 40 control steps.
+    Steps40,
+}
+
 /// Executes `plan` on `sim` up to its first human action (joint trajectories on the joint
 /// position controller, then the gripper commands), asserting that no step is blocked.
-fn execute_plan_until_human(sim: &mut Simulator, plan: &tamp_planner::tamp::TaskPlan, what: &str) {
+fn execute_plan_until_human(
+    sim: &mut Simulator,
+    plan: &tamp_planner::tamp::TaskPlan,
+    what: &str,
+    wait: GripperWait,
+) {
     sim.switch_controllers(
         &["joint_position_controller".to_string()],
         &["osc_controller".to_string()],
@@ -549,8 +535,14 @@ fn execute_plan_until_human(sim: &mut Simulator, plan: &tamp_planner::tamp::Task
             GripperAfter::Close => 1.0,
         };
         sim.command_gripper(&[c]).unwrap();
+        let mut last = sim.joint_state().position[7];
         for _ in 0..40 {
             sim.step();
+            let f = sim.joint_state().position[7];
+            if matches!(wait, GripperWait::FingersSettle) && (f - last).abs() < 1e-6 {
+                break;
+            }
+            last = f;
         }
     }
 }
@@ -598,7 +590,12 @@ fn three_piece_second_step(
         "seed {seed}: {}",
         plan.message
     );
-    execute_plan_until_human(&mut sim, &plan, &format!("seed {seed} plan 1"));
+    execute_plan_until_human(
+        &mut sim,
+        &plan,
+        &format!("seed {seed} plan 1"),
+        GripperWait::Steps40,
+    );
     let def = sim.task().clone();
     // As the gate ends the segment: `Attached(piece_1, base)` holds and the human has let go.
     let mut human =
@@ -639,7 +636,12 @@ fn three_piece_second_step(
         "seed {seed}: {}",
         plan2.message
     );
-    execute_plan_until_human(&mut sim, &plan2, &format!("seed {seed} plan 2"));
+    execute_plan_until_human(
+        &mut sim,
+        &plan2,
+        &format!("seed {seed} plan 2"),
+        GripperWait::Steps40,
+    );
     let mut human =
         ScriptedOperator::new(def, HumanModel::default(), handoff_seed(seed, 2)).unwrap();
     let i1 = sim.world().object_index("piece_1").unwrap();
