@@ -144,6 +144,23 @@ pub struct TaskSceneResult {
     pub objects: Vec<TaskObjectScore>,
 }
 
+/// The flat-lit scene of the task's table and `objects` that [`visible_fractions`] renders
+/// silhouettes from.
+fn silhouette_scene(models: &TaskModels, objects: Vec<RenderObject>) -> RenderScene {
+    RenderScene {
+        table_top_z_m: models.table.top_z_m,
+        table_center_xy_m: models.table.center_xy_m,
+        table_size_xy_m: models.table.size_xy_m,
+        table_thickness_m: 0.05,
+        table_color_rgb: [191, 178, 153],
+        floor_z_m: None,
+        floor_color_rgb: [0; 3],
+        objects,
+        light_direction_world: Vector3::z(),
+        ambient: 1.0,
+    }
+}
+
 /// Visible fraction of each task object (in `models.objects` order) seen from the scene's
 /// camera, by a noise-free render of the table and the models at their true poses: the pixels
 /// where the object is the nearest surface over the pixels whose ray hits it at all. When the
@@ -167,18 +184,7 @@ pub fn visible_fractions(models: &TaskModels, scene: &TaskScene<'_>) -> Vec<f64>
             color_rgb: o.model.color_rgb,
         })
         .collect();
-    let render_scene = RenderScene {
-        table_top_z_m: models.table.top_z_m,
-        table_center_xy_m: models.table.center_xy_m,
-        table_size_xy_m: models.table.size_xy_m,
-        table_thickness_m: 0.05,
-        table_color_rgb: [191, 178, 153],
-        floor_z_m: None,
-        floor_color_rgb: [0; 3],
-        objects,
-        light_direction_world: Vector3::z(),
-        ambient: 1.0,
-    };
+    let render_scene = silhouette_scene(models, objects);
     let intrinsics = Intrinsics::from_fovy(scene.cloud.width, scene.cloud.height, scene.fov_y_rad);
     let out = render(
         &render_scene,
@@ -309,18 +315,7 @@ mod tests {
                     color_rgb: [50, 50, 50],
                 });
             }
-            let scene = RenderScene {
-                table_top_z_m: models.table.top_z_m,
-                table_center_xy_m: models.table.center_xy_m,
-                table_size_xy_m: models.table.size_xy_m,
-                table_thickness_m: 0.05,
-                table_color_rgb: [191, 178, 153],
-                floor_z_m: None,
-                floor_color_rgb: [0; 3],
-                objects,
-                light_direction_world: Vector3::z(),
-                ambient: 1.0,
-            };
+            let scene = silhouette_scene(&models, objects);
             let intrinsics = Intrinsics::from_fovy(160, 120, fov_y_rad);
             render(&scene, &intrinsics, &camera, &DepthNoise::none(), 0).cloud
         };
