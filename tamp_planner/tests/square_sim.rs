@@ -416,42 +416,7 @@ fn tool_hang_replan_after_frame(
         },
     );
     if let Ok(p) = &plan {
-        sim.switch_controllers(
-            &["joint_position_controller".to_string()],
-            &["osc_controller".to_string()],
-            sim_robot::Strictness::BestEffort,
-        )
-        .unwrap();
-        for step in p.steps.iter().take_while(|s| !s.is_human) {
-            if let Some(tr) = &step.trajectory {
-                for pt in &tr.points {
-                    sim.command_joint_positions(&pt.positions).unwrap();
-                    let r = sim.step();
-                    assert!(
-                        r.arm_blocked_by.is_none(),
-                        "seed {seed}: {} blocked by {:?}",
-                        step.name,
-                        r.arm_blocked_by
-                    );
-                }
-                let last = &tr.points.last().unwrap().positions;
-                let err = sim.joint_state().position[..7]
-                    .iter()
-                    .zip(last)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0, f64::max);
-                assert!(err < 0.01, "seed {seed}: {} ends {err} rad off", step.name);
-            }
-            let c = match step.gripper_after {
-                GripperAfter::Unchanged => continue,
-                GripperAfter::Open => -1.0,
-                GripperAfter::Close => 1.0,
-            };
-            sim.command_gripper(&[c]).unwrap();
-            for _ in 0..40 {
-                sim.step();
-            }
-        }
+        execute_plan_until_human(&mut sim, p, &format!("seed {seed}"), GripperWait::Steps40);
     }
     (inserted, plan)
 }
@@ -503,7 +468,8 @@ enum GripperWait {
 }
 
 /// Executes `plan` on `sim` up to its first human action (joint trajectories on the joint
-/// position controller, then the gripper commands), asserting that no step is blocked.
+/// position controller, then the gripper commands), asserting that no step is blocked and
+/// that every trajectory ends within 0.01 rad of its last point.
 fn execute_plan_until_human(
     sim: &mut Simulator,
     plan: &tamp_planner::tamp::TaskPlan,
@@ -527,6 +493,14 @@ fn execute_plan_until_human(
                     step.name,
                     r.arm_blocked_by
                 );
+            }
+            if let Some(last) = tr.points.last() {
+                let err = sim.joint_state().position[..7]
+                    .iter()
+                    .zip(&last.positions)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(err < 0.01, "{what}: {} ends {err} rad off", step.name);
             }
         }
         let c = match step.gripper_after {
