@@ -358,11 +358,12 @@ fn sweep_operator_after_handoff_square() {
     );
 }
 
-/// Tool Hang through the first human action as the fleet harness runs it: the plan of seed
-/// `seed` executed, the scripted operator inserting the frame into the stand until the
-/// segment's effect holds (`Attached(frame, stand)`, while the fingers still hold the frame:
-/// where the gate ends it),
-/// then the replan the gate sends (seed + 1, `Attached(frame, stand)` from the task state).
+/// Tool Hang (`task`: or its Broad variant) through the first human action: the plan of seed
+/// `seed` executed, the scripted operator inserting the frame into the stand until
+/// `Attached(frame, stand)` holds, while the fingers still hold the frame (where the gate
+/// ended the segment before it also waited for `Empty`; still what a replan sees after an
+/// operator's `segment_done` with the hand closed), then the replan the gate sends (seed + 1,
+/// `Attached(frame, stand)` from the task state).
 /// Returns the operator's steps to the insertion (`None`: not inserted in 2400 steps, the
 /// gate's 120 s) and the replan.
 fn tool_hang_replan_after_frame(
@@ -446,8 +447,8 @@ fn tool_hang_replans_after_the_operator_inserts_the_frame() {
         let human: Vec<_> = plan.steps.iter().filter(|s| s.is_human).collect();
         assert_eq!(human.len(), 1, "seed {seed}");
         assert_eq!(human[0].args[0], "tool", "seed {seed}");
-        // The human step ends with the frame `Attached` while the fingers still hold it
-        // (as the gate ends it): the plan opens them before it moves.
+        // The human step ends here with the frame `Attached` while the fingers still hold it:
+        // the plan opens them before it moves.
         assert_eq!(
             plan.steps[0].name,
             tamp_planner::tamp::RELEASE_STEP,
