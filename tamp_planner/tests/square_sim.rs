@@ -358,6 +358,28 @@ fn sweep_operator_after_handoff_square() {
     );
 }
 
+/// Steps `sim` with `human` (already handed the robot, OSC active) until `done` holds for an
+/// observation, at most `max_steps`; the control steps taken (`None`: never).
+fn run_human_until(
+    sim: &mut Simulator,
+    human: &mut sim_robot::operator::ScriptedOperator,
+    max_steps: u64,
+    done: impl Fn(&sim_robot::operator::Observation, &sim_robot::operator::ScriptedOperator) -> bool,
+) -> Option<u64> {
+    for step in 0..max_steps {
+        let o = sim_robot::operator::trial::observe(sim).unwrap();
+        if done(&o, human) {
+            return Some(step);
+        }
+        let cmd = human.step(&o);
+        let t = sim.time_s();
+        sim.command_twist(&cmd.twist, t).unwrap();
+        sim.command_gripper(&[cmd.gripper]).unwrap();
+        sim.step();
+    }
+    None
+}
+
 /// Tool Hang (`task`: or its Broad variant) through the first human action: the plan of seed
 /// `seed` executed, the scripted operator inserting the frame into the stand until
 /// `Attached(frame, stand)` holds, while the fingers still hold the frame (where the gate
@@ -373,26 +395,16 @@ fn tool_hang_replan_after_frame(
     Option<u64>,
     Result<tamp_planner::tamp::TaskPlan, tamp_planner::tamp::RequestError>,
 ) {
-    use sim_robot::operator::trial::{observe as observe_human, use_osc};
+    use sim_robot::operator::trial::use_osc;
     use sim_robot::operator::{HumanModel, NeededAction, ScriptedOperator};
     let (mut sim, _, _) = execute_until_human(task, seed);
     let def = sim.task().clone();
     let mut human = ScriptedOperator::new(def, HumanModel::default(), seed).unwrap();
     use_osc(&mut sim).unwrap();
     human.hand_off(NeededAction::Attach, sim.time_s());
-    let mut inserted = None;
-    for step in 0..2400 {
-        let o = observe_human(&sim).unwrap();
-        if o.holding.iter().any(|l| l == "Attached(frame, stand)") {
-            inserted = Some(step);
-            break;
-        }
-        let cmd = human.step(&o);
-        let t = sim.time_s();
-        sim.command_twist(&cmd.twist, t).unwrap();
-        sim.command_gripper(&[cmd.gripper]).unwrap();
-        sim.step();
-    }
+    let inserted = run_human_until(&mut sim, &mut human, 2400, |o, _| {
+        o.holding.iter().any(|l| l == "Attached(frame, stand)")
+    });
     let mut obs = observe(&sim);
     obs.attached = sim
         .task_status()
@@ -542,7 +554,7 @@ fn three_piece_second_step(
     seed: u64,
     max_steps: u64,
 ) -> (sim_robot::operator::trial::TrialResult, f64) {
-    use sim_robot::operator::trial::{observe as observe_human, run_trial, use_osc};
+    use sim_robot::operator::trial::{run_trial, use_osc};
     use sim_robot::operator::{HumanModel, NeededAction, Phase, ScriptedOperator};
     let mut sim = Simulator::builtin(SimConfig::default(), task, seed, NoiseLevel::None).unwrap();
     for _ in 0..5 {
@@ -577,21 +589,10 @@ fn three_piece_second_step(
         ScriptedOperator::new(def.clone(), HumanModel::default(), handoff_seed(seed, 1)).unwrap();
     use_osc(&mut sim).unwrap();
     human.hand_off(NeededAction::Attach, sim.time_s());
-    let mut released = None;
-    for step in 0..2400 {
-        let o = observe_human(&sim).unwrap();
-        if o.holding.iter().any(|l| l == "Attached(piece_1, base)")
-            && matches!(human.phase(), Phase::Retreat | Phase::Check | Phase::Done)
-        {
-            released = Some(step);
-            break;
-        }
-        let cmd = human.step(&o);
-        let t = sim.time_s();
-        sim.command_twist(&cmd.twist, t).unwrap();
-        sim.command_gripper(&[cmd.gripper]).unwrap();
-        sim.step();
-    }
+    let released = run_human_until(&mut sim, &mut human, 2400, |o, h| {
+        o.holding.iter().any(|l| l == "Attached(piece_1, base)")
+            && matches!(h.phase(), Phase::Retreat | Phase::Check | Phase::Done)
+    });
     assert!(released.is_some(), "seed {seed}: piece 1 not inserted");
     let mut obs = observe(&sim);
     obs.attached = vec![("piece_1".to_string(), "base".to_string())];
