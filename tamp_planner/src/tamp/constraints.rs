@@ -410,17 +410,9 @@ pub fn insertion_reach_m(
     pre_attach: &Pose,
     tcp_t_obj: &Pose,
 ) -> f64 {
-    let obj_t_tcp = tcp_t_obj.inverse();
-    let inv: Vec<Pose> = target_shapes.iter().map(|(p, _)| p.inverse()).collect();
     let touches = |d: f64| {
-        let at = Translation3::new(0.0, 0.0, -d) * pre_attach * obj_t_tcp;
-        hand_in_tcp.iter().any(|sp| {
-            let c = at * sp.center;
-            target_shapes
-                .iter()
-                .zip(&inv)
-                .any(|((_, sh), pi)| sh.signed_distance(&(pi * c)) <= sp.radius_m)
-        })
+        let lowered = Translation3::new(0.0, 0.0, -d) * pre_attach;
+        hand_clearance_m(target_shapes, hand_in_tcp, &lowered, tcp_t_obj) <= 0.0
     };
     // 5 mm scan, then 1 mm within the first step that touches.
     let coarse = 0.005;
