@@ -6,6 +6,19 @@
 //! `required-features`: `ros2 run` would not find the node. Built without the feature, it says
 //! so and exits with status 2.
 
+#[cfg(feature = "node")]
+mod node;
+#[cfg(feature = "node")]
+mod tls;
+#[cfg(feature = "node")]
+mod web;
+
+#[cfg(feature = "node")]
+fn main() -> std::process::ExitCode {
+    node::main()
+}
+
+#[cfg(not(feature = "node"))]
 fn main() -> std::process::ExitCode {
     eprintln!("operator_app was built without the `node` feature (cargo --no-default-features); rebuild with it to run the node");
     std::process::ExitCode::from(2)
