@@ -20,7 +20,9 @@ with the latest `ee_pose`, `joint_states`, gripper command and images received b
 Observations: `robot0_eef_pos` (3, m, base frame), `robot0_eef_quat` (4, x y z w),
 `robot0_gripper_qpos` (2, the finger joints, m), `robot0_joint_pos` (7, panda_joint1..7, rad,
 when `joint_states` names them), `object` (7 per object of the array: position
-then quaternion, in the array's order), and, when the bag has them, `agentview_image`
+then quaternion, in the array's order), `fixture_joint_pos` (the other joints of `joint_states`
+in its order: the scene's articulated fixtures, e.g. Coffee's `lid_hinge`; only when there are
+some), and, when the bag has them, `agentview_image`
 (camera/front/image_raw) and `robot0_eye_in_hand_image` (camera/wrist/image_raw) as uint8 HWC.
 Action k (from step k to k+1), robomimic's OSC_POSE convention: end-effector delta position
 divided by `MAX_DELTA_POS_M` and delta rotation as an axis-angle vector (base frame) divided by
@@ -120,6 +122,10 @@ def read_episode(bag: Path, store) -> Episode:
                 arm = [pos[names.index(n)] for n in ARM_JOINTS if n in names]
                 if len(arm) == len(ARM_JOINTS):
                     latest['robot0_joint_pos'] = np.array(arm)
+                fixtures = [p for n, p in zip(names, pos)
+                            if n not in ARM_JOINTS and n not in ('panda_finger_joint1', 'panda_finger_joint2')]
+                if fixtures:
+                    latest['fixture_joint_pos'] = np.array(fixtures)
             elif topic.endswith('/gripper_controller/commands'):
                 if len(msg.data):
                     grip = 1.0 if msg.data[0] > 0 else -1.0

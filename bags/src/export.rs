@@ -114,6 +114,134 @@ const TOPICS: [&str; 7] = [
     "/objects/ground_truth",
 ];
 
+/// The exporter's observation, built from a robot's messages as they arrive: the latest
+/// `ee_pose`, `joint_states`, gripper command and camera images, and one step per
+/// `objects/ground_truth` message. [`export_npz`] reads bags through it and the policy runner
+/// builds its live observation through it, so a deployed policy sees exactly what it was trained
+/// on.
+///
+/// Keys: `robot0_eef_pos` (3), `robot0_eef_quat` (4, x y z w), `robot0_gripper_qpos` (2, the
+/// finger joints; zeros until `joint_states` names them), `robot0_joint_pos` (7), `object` (7 per
+/// object: position, quaternion), `fixture_joint_pos` (the scene's articulated fixtures' joints in
+/// `joint_states` order after the robot's, e.g. Coffee's `lid_hinge`; only when there are some),
+/// `agentview_image` and `robot0_eye_in_hand_image` (rgb8).
+#[derive(Debug, Clone)]
+pub struct ObservationBuilder {
+    latest: BTreeMap<String, Value>,
+    gripper: f64,
+}
+
+impl Default for ObservationBuilder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+const FINGER_JOINTS: [&str; 2] = ["panda_finger_joint1", "panda_finger_joint2"];
+
+impl ObservationBuilder {
+    /// No message seen yet; the gripper counts as open (−1).
+    pub fn new() -> Self {
+        Self {
+            latest: BTreeMap::new(),
+            gripper: -1.0,
+        }
+    }
+
+    /// An `ee_pose` message.
+    pub fn ee_pose(&mut self, p: &PoseStamped) {
+        let (x, q) = (&p.pose.position, &p.pose.orientation);
+        self.latest
+            .insert("robot0_eef_pos".into(), Value::Floats(vec![x.x, x.y, x.z]));
+        self.latest.insert(
+            "robot0_eef_quat".into(),
+            Value::Floats(vec![q.x, q.y, q.z, q.w]),
+        );
+    }
+
+    /// A `joint_states` message.
+    pub fn joint_states(&mut self, js: &JointState) {
+        let at = |n: &str| {
+            js.name
+                .iter()
+                .position(|x| x == n)
+                .and_then(|i| js.position.get(i).copied())
+        };
+        let fingers: Vec<f64> = FINGER_JOINTS.iter().filter_map(|n| at(n)).collect();
+        if fingers.len() == 2 {
+            self.latest
+                .insert("robot0_gripper_qpos".into(), Value::Floats(fingers));
+        }
+        let arm: Vec<f64> = ARM_JOINTS.iter().filter_map(|n| at(n)).collect();
+        if arm.len() == ARM_JOINTS.len() {
+            self.latest
+                .insert("robot0_joint_pos".into(), Value::Floats(arm));
+        }
+        let fixtures: Vec<f64> = js
+            .name
+            .iter()
+            .zip(&js.position)
+            .filter(|(n, _)| {
+                !ARM_JOINTS.contains(&n.as_str()) && !FINGER_JOINTS.contains(&n.as_str())
+            })
+            .map(|(_, &p)| p)
+            .collect();
+        if !fixtures.is_empty() {
+            self.latest
+                .insert("fixture_joint_pos".into(), Value::Floats(fixtures));
+        }
+    }
+
+    /// A `gripper_controller/commands` message: the gripper part of the action (+1 close, −1
+    /// open).
+    pub fn gripper_command(&mut self, c: &Float64MultiArray) {
+        if let Some(&v) = c.data.first() {
+            self.gripper = if v > 0.0 { 1.0 } else { -1.0 };
+        }
+    }
+
+    /// The last gripper command as an action value (+1 close, −1 open).
+    pub fn gripper(&self) -> f64 {
+        self.gripper
+    }
+
+    fn image(&mut self, key: &str, m: &Image) -> Result<(), String> {
+        self.latest.insert(key.into(), image(m)?);
+        Ok(())
+    }
+
+    /// The step an `objects/ground_truth` message makes; `None` before the first `ee_pose`.
+    fn step(&self, a: &ObjectStateArray) -> Option<BTreeMap<String, Value>> {
+        if !self.latest.contains_key("robot0_eef_pos") {
+            return None;
+        }
+        let mut obj = Vec::with_capacity(7 * a.objects.len());
+        for o in &a.objects {
+            let (p, q) = (&o.pose.position, &o.pose.orientation);
+            obj.extend_from_slice(&[p.x, p.y, p.z, q.x, q.y, q.z, q.w]);
+        }
+        let mut step = self.latest.clone();
+        step.insert("object".into(), Value::Floats(obj));
+        step.entry("robot0_gripper_qpos".into())
+            .or_insert_with(|| Value::Floats(vec![0.0, 0.0]));
+        Some(step)
+    }
+
+    /// The low-dimensional keys of the step an `objects/ground_truth` message makes (images
+    /// left out); `None` before the first `ee_pose`.
+    pub fn low_dim_step(&self, a: &ObjectStateArray) -> Option<BTreeMap<String, Vec<f64>>> {
+        let step = self.step(a)?;
+        Some(
+            step.into_iter()
+                .filter_map(|(k, v)| match v {
+                    Value::Floats(f) => Some((k, f)),
+                    Value::Image { .. } => None,
+                })
+                .collect(),
+        )
+    }
+}
+
 fn read_episode(dir: &Path) -> Result<Episode, String> {
     let bag = BagReader::open(dir).map_err(|e| e.to_string())?;
     let mut messages: Vec<_> = bag
@@ -122,8 +250,7 @@ fn read_episode(dir: &Path) -> Result<Episode, String> {
         .map_err(|e| e.to_string())?;
     messages.sort_by_key(|m| m.log_time_ns);
     let mut ep = Episode::default();
-    let mut latest: BTreeMap<String, Value> = BTreeMap::new();
-    let mut grip = -1.0;
+    let mut obs = ObservationBuilder::new();
     let mut segments: BTreeMap<u32, HumanSegment> = BTreeMap::new();
     for m in messages {
         let topic = m.topic.as_str();
@@ -133,43 +260,18 @@ fn read_episode(dir: &Path) -> Result<Episode, String> {
         let t = m.log_time_ns;
         let bad = |e: cdr::CdrError| format!("{topic}: {e}");
         if topic.ends_with("/ee_pose") {
-            let p: PoseStamped = cdr::decode(&m.data).map_err(bad)?;
-            let (x, q) = (&p.pose.position, &p.pose.orientation);
-            latest.insert("robot0_eef_pos".into(), Value::Floats(vec![x.x, x.y, x.z]));
-            latest.insert(
-                "robot0_eef_quat".into(),
-                Value::Floats(vec![q.x, q.y, q.z, q.w]),
-            );
+            obs.ee_pose(&cdr::decode(&m.data).map_err(bad)?);
         } else if topic.ends_with("/joint_states") {
-            let js: JointState = cdr::decode(&m.data).map_err(bad)?;
-            let at = |n: &str| {
-                js.name
-                    .iter()
-                    .position(|x| x == n)
-                    .and_then(|i| js.position.get(i).copied())
-            };
-            let fingers: Vec<f64> = ["panda_finger_joint1", "panda_finger_joint2"]
-                .iter()
-                .filter_map(|n| at(n))
-                .collect();
-            if fingers.len() == 2 {
-                latest.insert("robot0_gripper_qpos".into(), Value::Floats(fingers));
-            }
-            let arm: Vec<f64> = ARM_JOINTS.iter().filter_map(|n| at(n)).collect();
-            if arm.len() == ARM_JOINTS.len() {
-                latest.insert("robot0_joint_pos".into(), Value::Floats(arm));
-            }
+            obs.joint_states(&cdr::decode(&m.data).map_err(bad)?);
         } else if topic.ends_with("/gripper_controller/commands") {
-            let c: Float64MultiArray = cdr::decode(&m.data).map_err(bad)?;
-            if let Some(&v) = c.data.first() {
-                grip = if v > 0.0 { 1.0 } else { -1.0 };
-            }
+            obs.gripper_command(&cdr::decode(&m.data).map_err(bad)?);
         } else if topic.ends_with("/camera/front/image_raw") {
-            let i: Image = cdr::decode(&m.data).map_err(bad)?;
-            latest.insert("agentview_image".into(), image(&i)?);
+            obs.image("agentview_image", &cdr::decode(&m.data).map_err(bad)?)?;
         } else if topic.ends_with("/camera/wrist/image_raw") {
-            let i: Image = cdr::decode(&m.data).map_err(bad)?;
-            latest.insert("robot0_eye_in_hand_image".into(), image(&i)?);
+            obs.image(
+                "robot0_eye_in_hand_image",
+                &cdr::decode(&m.data).map_err(bad)?,
+            )?;
         } else if topic.ends_with("/segment") {
             let s: Segment = cdr::decode(&m.data).map_err(bad)?;
             if s.kind != Segment::HUMAN {
@@ -190,24 +292,15 @@ fn read_episode(dir: &Path) -> Result<Episode, String> {
                 seg.start_ns = t;
             }
         } else if topic.ends_with("/objects/ground_truth") {
-            if !latest.contains_key("robot0_eef_pos") {
-                continue;
-            }
             let a: ObjectStateArray = cdr::decode(&m.data).map_err(bad)?;
-            let mut obj = Vec::with_capacity(7 * a.objects.len());
-            for o in &a.objects {
-                let (p, q) = (&o.pose.position, &o.pose.orientation);
-                obj.extend_from_slice(&[p.x, p.y, p.z, q.x, q.y, q.z, q.w]);
-            }
-            let mut step = latest.clone();
-            step.insert("object".into(), Value::Floats(obj));
-            step.entry("robot0_gripper_qpos".into())
-                .or_insert_with(|| Value::Floats(vec![0.0, 0.0]));
+            let Some(step) = obs.step(&a) else {
+                continue;
+            };
             ep.times.push(t);
             for (k, v) in step {
                 ep.obs.entry(k).or_default().push(v);
             }
-            ep.gripper.push(grip);
+            ep.gripper.push(obs.gripper());
         }
     }
     // Keys first seen after some steps: the earlier steps get their first value.
@@ -409,6 +502,40 @@ pub fn export_npz(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn observation_builder_steps_only_after_a_pose_and_reports_fixture_joints() {
+        let mut b = ObservationBuilder::new();
+        let objects = ObjectStateArray::default();
+        assert!(
+            b.low_dim_step(&objects).is_none(),
+            "no step before the first ee_pose"
+        );
+        b.ee_pose(&PoseStamped::default());
+        let step = b.low_dim_step(&objects).expect("a step after ee_pose");
+        assert_eq!(step["robot0_gripper_qpos"], vec![0.0, 0.0]);
+        assert!(!step.contains_key("fixture_joint_pos"));
+        let mut names: Vec<String> = ARM_JOINTS.iter().map(|s| s.to_string()).collect();
+        names.extend(FINGER_JOINTS.iter().map(|s| s.to_string()));
+        names.push("lid_hinge".into());
+        let mut position: Vec<f64> = (0..7).map(f64::from).collect();
+        position.extend([0.01, 0.02, 1.25]);
+        b.joint_states(&JointState {
+            name: names,
+            position,
+            ..Default::default()
+        });
+        let step = b.low_dim_step(&objects).unwrap();
+        assert_eq!(step["robot0_gripper_qpos"], vec![0.01, 0.02]);
+        assert_eq!(step["fixture_joint_pos"], vec![1.25]);
+        assert_eq!(step["robot0_joint_pos"].len(), 7);
+        assert_eq!(b.gripper(), -1.0);
+        b.gripper_command(&Float64MultiArray {
+            data: vec![0.5],
+            ..Default::default()
+        });
+        assert_eq!(b.gripper(), 1.0);
+    }
 
     #[test]
     fn axis_angle_of_known_rotations() {
