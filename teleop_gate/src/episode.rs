@@ -628,7 +628,7 @@ impl Episode {
             State::Observing => {
                 if goal_now {
                     self.finish(Outcome::Success, "goal satisfied".into(), out);
-                } else if self.goal.mode == Mode::FullTeleop {
+                } else if self.goal.mode.is_whole_task() {
                     let action = Action {
                         name: FULL_TELEOP_ACTION.into(),
                         args: vec![self.goal.task.clone()],
@@ -644,7 +644,7 @@ impl Episode {
             State::Controlling { action, .. } => {
                 let obs = self.last_obs.as_ref().expect("just stored");
                 let done = match &action.body {
-                    _ if self.goal.mode == Mode::FullTeleop => obs.goal_satisfied,
+                    _ if self.goal.mode.is_whole_task() => obs.goal_satisfied,
                     ActionBody::Human { effects } => {
                         obs.goal_satisfied || (!effects.is_empty() && obs.satisfies(effects))
                     }
@@ -754,7 +754,7 @@ impl Episode {
                     since_s: self.now_s,
                 };
             }
-            Mode::Policy => {
+            Mode::Policy | Mode::FullPolicy => {
                 self.take_control(action, plan_index, Source::Policy, out);
                 if let State::Controlling { action, .. } = &self.state {
                     out.push(Command::StartPolicy {
@@ -857,9 +857,12 @@ impl Episode {
         }
         // The operator or policy is given back above; `finish` must not do it again.
         self.state = State::Observing;
-        if self.goal.mode == Mode::FullTeleop {
+        if self.goal.mode.is_whole_task() {
             if self.last_obs.as_ref().is_some_and(|o| o.goal_satisfied) {
                 self.finish(Outcome::Success, "goal satisfied".into(), out);
+            } else if by == Source::Policy {
+                let msg = "the policy ended the task without reaching the goal".to_string();
+                self.finish(Outcome::PolicyFailure, msg, out);
             } else {
                 let msg = "operator ended the task without reaching the goal".to_string();
                 self.finish(Outcome::HumanFailure, msg, out);

@@ -22,6 +22,7 @@ pub fn mode_from_msg(mode: u8) -> Option<Mode> {
         0 => Some(Mode::Human),
         1 => Some(Mode::Policy),
         2 => Some(Mode::FullTeleop),
+        3 => Some(Mode::FullPolicy),
         _ => None,
     }
 }
@@ -545,7 +546,8 @@ mod tests {
         );
         assert_eq!(needed_action(Phase::Tamp, None), "");
         assert_eq!(mode_from_msg(2), Some(Mode::FullTeleop));
-        assert_eq!(mode_from_msg(3), None);
+        assert_eq!(mode_from_msg(3), Some(Mode::FullPolicy));
+        assert_eq!(mode_from_msg(4), None);
         assert_eq!(episode_id("robot_0", 3), "robot_0/0003");
         assert_eq!(
             bag_path("/data/bags/", "square", "robot_0", 3),

@@ -182,6 +182,16 @@ pub enum Mode {
     Policy,
     /// Conventional baseline: the operator does the whole task; no planning.
     FullTeleop,
+    /// The ungated policy baseline: a learned policy does the whole task; no planning.
+    FullPolicy,
+}
+
+impl Mode {
+    /// Whether one human action spans the whole episode (no planning): FULL_TELEOP and
+    /// FULL_POLICY.
+    pub fn is_whole_task(self) -> bool {
+        matches!(self, Mode::FullTeleop | Mode::FullPolicy)
+    }
 }
 
 /// What the gate is doing now (the action's feedback).

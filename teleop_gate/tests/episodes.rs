@@ -581,6 +581,22 @@ fn policy_mode_uses_the_policy_not_the_queue() {
 }
 
 #[test]
+fn full_policy_does_the_whole_task_without_planning_or_the_queue() {
+    let mut h = harness(Mode::FullPolicy, Vec::new(), config());
+    let mut policy = ScriptedOperator::new(vec![PEG], Source::Policy);
+    let report = h
+        .run(30.0, &mut |t, r, p| policy.input(t, r, p))
+        .expect("ends");
+    assert_eq!(report.outcome, Outcome::Success, "{}", report.message);
+    assert!(h.planner.requests.is_empty());
+    assert!(h.queue.enqueues.is_empty());
+    assert_eq!(h.policy.started, vec!["full_teleop(square)".to_string()]);
+    assert_eq!(report.stats.policy_segments, 1);
+    assert_eq!(report.stats.tamp_segments, 0);
+    assert_eq!(switches(&h), vec![Controller::Osc]);
+}
+
+#[test]
 fn idle_policy_is_a_policy_failure() {
     let mut h = square(Mode::Policy);
     let report = h.run(30.0, &mut |_, _, _| Vec::new()).expect("ends");
