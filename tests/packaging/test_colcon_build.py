@@ -96,7 +96,34 @@ def colcon_ws() -> Path:
     if link.is_symlink() or link.exists():
         link.unlink()
     link.symlink_to(REPO, target_is_directory=True)
+    share_one_cargo_build(ws)
     return ws
+
+
+def share_one_cargo_build(ws: Path) -> None:
+    """Points every package's colcon build folder at the workspace's one Cargo target dir.
+
+    colcon-ros-cargo runs `cargo ament-build -- --target-dir build/<pkg>` for each package, so a
+    plain colcon build compiles the whole dependency tree once per package (12 cold builds, 35+
+    minutes on CI's 2 cores). A ROS user's build is unchanged; here `build/<pkg>` is a link to
+    the target dir the Rust tests just built in (same `dev` profile), so colcon reuses that build
+    and compiles only what a single-package feature set changes. Cargo's lock on the target dir
+    serialises colcon's parallel package builds.
+    """
+    target = Path(cargo_metadata()["target_directory"])
+    build = ws / "build"
+    build.mkdir(exist_ok=True)
+    for name in ros_packages():
+        if name in ROSIDL_PACKAGES:
+            continue
+        d = build / name
+        if d.is_symlink() and d.resolve() == target.resolve():
+            continue
+        if d.is_symlink() or d.is_file():
+            d.unlink()
+        elif d.is_dir():
+            shutil.rmtree(d)
+        d.symlink_to(target, target_is_directory=True)
 
 
 def colcon(ws: Path, *args: str, timeout_s: float) -> subprocess.CompletedProcess:
