@@ -3,6 +3,7 @@
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use crate::encoder::{QOS_KEY, TYPE_HASH_KEY};
@@ -50,6 +51,22 @@ pub enum ReadError {
         path: PathBuf,
         /// The cause.
         source: mcap::McapError,
+    },
+    /// A chunk's records do not match the CRC stored in its header: the file was damaged
+    /// after it was written. None of the chunk's messages is yielded.
+    #[error(
+        "{path}: chunk at byte offset {}: CRC mismatch (stored {saved:08x}, computed {calculated:08x}); the file is damaged (`hitl_bags reindex` keeps what precedes the chunk)",
+        offset.map_or_else(|| "?".to_owned(), |o| o.to_string())
+    )]
+    BadChunkCrc {
+        /// The file.
+        path: PathBuf,
+        /// Byte offset of the chunk record in the file (`None` if it could not be located).
+        offset: Option<u64>,
+        /// The CRC in the chunk header.
+        saved: u32,
+        /// The CRC of the chunk's records as read.
+        calculated: u32,
     },
     /// A channel's QoS metadata does not parse.
     #[error("{path}: topic {topic}: invalid offered_qos_profiles: {source}")]
@@ -185,8 +202,11 @@ impl RecordStream {
             .len();
         // No record is longer than the file: this turns a corrupt length into an error (the
         // reader would otherwise overflow on it).
+        // Chunk CRCs are checked before any record of the chunk is yielded, so a damaged chunk
+        // gives an error and none of its (possibly damaged) messages.
         let options = mcap::sans_io::linear_reader::LinearReaderOptions::default()
             .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
             .with_record_length_limit(usize::try_from(len).unwrap_or(usize::MAX));
         Ok(Self {
             path: path.to_owned(),
@@ -199,16 +219,26 @@ impl RecordStream {
     }
 
     fn mcap_err(&self, source: mcap::McapError) -> ReadError {
-        ReadError::Mcap {
-            path: self.path.clone(),
-            source,
+        match source {
+            mcap::McapError::BadChunkCrc { saved, calculated } => ReadError::BadChunkCrc {
+                path: self.path.clone(),
+                offset: fs::File::open(&self.path)
+                    .ok()
+                    .and_then(|f| first_bad_chunk(std::io::BufReader::new(f)).ok().flatten())
+                    .map(|b| b.offset),
+                saved,
+                calculated,
+            },
+            source => ReadError::Mcap {
+                path: self.path.clone(),
+                source,
+            },
         }
     }
 
     fn next_item(&mut self) -> Result<Option<Item>, ReadError> {
         use mcap::records::Record;
         use mcap::sans_io::linear_reader::LinearReadEvent;
-        use std::io::Read;
         while !self.done {
             let Some(event) = self.reader.next_event() else {
                 self.done = true;
@@ -395,6 +425,109 @@ impl BagReader {
         }
         Ok(counts)
     }
+}
+
+/// A chunk whose records do not match the CRC in its header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BadChunk {
+    /// Byte offset of the chunk record (its opcode) in the file.
+    pub offset: u64,
+    /// The CRC stored in the chunk header.
+    pub saved: u32,
+    /// The CRC of the records as read.
+    pub calculated: u32,
+}
+
+/// MCAP opcode of a chunk record.
+const OP_CHUNK: u8 = 0x06;
+
+/// Walks the top-level records of an MCAP stream (magic, then `opcode u8, length u64, body`)
+/// and returns the first chunk whose stored CRC (when not 0, which means "not computed") does
+/// not match its records. Stops without an error at the end of the stream or at the first
+/// truncated record (what follows cannot be located); only I/O errors are errors. Reads one
+/// chunk at a time, never the whole file.
+pub fn first_bad_chunk(mut input: impl Read) -> std::io::Result<Option<BadChunk>> {
+    let mut magic = [0u8; 8];
+    if read_full(&mut input, &mut magic)? < magic.len() || magic != *mcap::MAGIC {
+        return Ok(None);
+    }
+    let mut offset = magic.len() as u64;
+    let mut head = [0u8; 9];
+    loop {
+        if read_full(&mut input, &mut head)? < head.len() {
+            return Ok(None);
+        }
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        if head[0] == OP_CHUNK {
+            let mut record = head.to_vec();
+            let got = (&mut input).take(len).read_to_end(&mut record)?;
+            if (got as u64) < len {
+                return Ok(None);
+            }
+            if let Some((saved, calculated)) = chunk_crc_mismatch(&record) {
+                return Ok(Some(BadChunk {
+                    offset,
+                    saved,
+                    calculated,
+                }));
+            }
+        } else {
+            let skipped = std::io::copy(&mut (&mut input).take(len), &mut std::io::sink())?;
+            if skipped < len {
+                return Ok(None);
+            }
+        }
+        offset = offset.saturating_add(9).saturating_add(len);
+    }
+}
+
+/// Reads until `buf` is full or the input ends; returns the bytes read.
+fn read_full(input: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match input.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// `(stored, computed)` when the chunk record (opcode, length, body) fails its CRC: the
+/// record is fed alone to mcap's reader with chunk CRCs pre-validated, which also handles
+/// compressed chunks (with the `zstd`/`lz4` features).
+fn chunk_crc_mismatch(record: &[u8]) -> Option<(u32, u32)> {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut input = mcap::MAGIC.to_vec();
+    input.extend_from_slice(record);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(input.len()),
+    );
+    let mut pos = 0;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Err(mcap::McapError::BadChunkCrc { saved, calculated }) => {
+                return Some((saved, calculated))
+            }
+            Err(_) => return None,
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(input.len() - pos);
+                if n == 0 {
+                    return None;
+                }
+                reader.insert(n).copy_from_slice(&input[pos..pos + n]);
+                reader.notify_read(n);
+                pos += n;
+            }
+            Ok(LinearReadEvent::Record { .. }) => {}
+        }
+    }
+    None
 }
 
 /// A disagreement between `metadata.yaml` and the MCAP channels.

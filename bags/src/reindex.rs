@@ -7,6 +7,14 @@
 //! messages and a fresh summary; a complete file is left untouched. `metadata.yaml` is then
 //! written from what the files hold. Its `custom_data` is that of an existing `metadata.yaml`,
 //! else the last one the files recorded (see [`McapEncoder::write_custom_data`]).
+//!
+//! Chunk CRCs are checked: a chunk whose records fail their CRC ends the scan, so the file
+//! keeps exactly the messages that precede that chunk (a complete file with a damaged chunk is
+//! rewritten too). A bag that lost messages this way (or whose file was unfinished) says so in
+//! its `custom_data`: [`REPAIRED_KEY`] and [`REPAIR_NOTE_KEY`]; and when its messages no longer
+//! hold the episode's END event, the outcome an older `metadata.yaml` (or a record) claimed is
+//! removed ([`END_KEYS`]) and named in [`OUTCOME_DROPPED_KEY`]: a repaired half bag never claims
+//! a SUCCESS it cannot show.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -22,6 +30,17 @@ use crate::metadata::{BagMetadata, FileInfo, Nanoseconds, TimePoint, TopicWithCo
 use crate::msgdef::MessageDefinition;
 use crate::reader::{self, ChannelInfo, ReadError};
 use crate::writer::{self, WriteError};
+use hitl_tamp_msgs::msg::EpisodeEvent;
+
+/// `custom_data` key set by a reindex that rewrote a file (unfinished or damaged): `reindex`.
+pub const REPAIRED_KEY: &str = "repaired";
+/// `custom_data` key: what the repair found, per rewritten file (messages kept, why the scan
+/// stopped).
+pub const REPAIR_NOTE_KEY: &str = "repair_note";
+/// `custom_data` key: the outcome removed because the bag no longer holds its END event.
+pub const OUTCOME_DROPPED_KEY: &str = "outcome_dropped";
+/// The `custom_data` keys the recorder writes from an episode's END (removed with it).
+pub const END_KEYS: [&str; 4] = ["outcome", "outcome_code", "outcome_message", "end_stamp_ns"];
 
 /// Errors of reindexing.
 #[derive(Debug, thiserror::Error)]
@@ -281,6 +300,45 @@ fn merge(parts: Vec<BagMetadata>) -> BagMetadata {
     bag
 }
 
+/// The episode ids of the END events among the scanned messages.
+fn episode_ends(scan: &Scan) -> Vec<String> {
+    scan.messages
+        .iter()
+        .filter(|(idx, ..)| scan.channels[*idx].type_name == "hitl_tamp_msgs/msg/EpisodeEvent")
+        .filter_map(|(_, _, _, data)| crate::cdr::decode::<EpisodeEvent>(data).ok())
+        .filter(|e| e.event == EpisodeEvent::END)
+        .map(|e| e.episode_id)
+        .collect()
+}
+
+/// Records a repair in `custom_data` (when a file was rewritten: `notes` not empty) and drops
+/// an END outcome that no END event among the messages backs (`ends`: their episode ids).
+fn mark_repair(custom: &mut BTreeMap<String, String>, notes: &[String], ends: &[String]) {
+    if !notes.is_empty() {
+        custom.insert(REPAIRED_KEY.into(), "reindex".into());
+        custom.insert(REPAIR_NOTE_KEY.into(), notes.join("; "));
+    }
+    // Only outcomes taken from an END carry `outcome_code`; the recorder's own closes
+    // (SUPERSEDED, RECORDER_STOPPED) never had an END to show.
+    if !custom.contains_key("outcome_code") {
+        return;
+    }
+    let backed = match custom.get("episode_id") {
+        Some(id) => ends.iter().any(|e| e == id),
+        None => !ends.is_empty(),
+    };
+    if !backed {
+        let outcome = custom.get("outcome").cloned().unwrap_or_default();
+        for key in END_KEYS {
+            custom.remove(key);
+        }
+        custom.insert(
+            OUTCOME_DROPPED_KEY.into(),
+            format!("{outcome}: the bag no longer holds the episode's END event"),
+        );
+    }
+}
+
 /// Reindexes the bag directory `dir` (see the module docs).
 pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
     let dir = dir.as_ref();
@@ -314,21 +372,47 @@ pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
     let mut reports = Vec::new();
     let mut recorded = BTreeMap::new();
     let mut parts = Vec::new();
+    let mut notes = Vec::new();
+    let mut has_end = Vec::new();
     for path in paths {
         let bytes = fs::read(&path).map_err(io(&path))?;
         let file_name = path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let complete = is_complete(&bytes);
-        if let Some(data) = recorded_custom_data(&bytes) {
+        // Everything from a chunk that fails its CRC on is dropped.
+        let bad = reader::first_bad_chunk(std::io::Cursor::new(&bytes)).map_err(io(&path))?;
+        let kept = match bad {
+            Some(b) => &bytes[..usize::try_from(b.offset).unwrap_or(bytes.len())],
+            None => &bytes[..],
+        };
+        let complete = bad.is_none() && is_complete(&bytes);
+        if let Some(data) = recorded_custom_data(kept) {
             recorded.extend(data);
         }
-        let found = scan(&path, &bytes)?;
+        let mut found = scan(&path, kept)?;
+        if let Some(b) = bad {
+            found.stopped_at = Some(format!(
+                "chunk at byte offset {} fails its CRC (stored {:08x}, computed {:08x}); it and \
+                 everything after it dropped",
+                b.offset, b.saved, b.calculated
+            ));
+        }
+        has_end.extend(episode_ends(&found));
+        if !complete {
+            notes.push(format!(
+                "{file_name}: {} messages kept{}",
+                found.messages.len(),
+                found
+                    .stopped_at
+                    .as_deref()
+                    .map_or_else(String::new, |w| format!(", scan stopped: {w}"))
+            ));
+        }
         let meta = if complete {
             describe(&found, &file_name)
         } else {
-            let (new_bytes, meta) = rewrite(&found, &file_name, recorded_custom_data(&bytes))?;
+            let (new_bytes, meta) = rewrite(&found, &file_name, recorded_custom_data(kept))?;
             let tmp = path.with_extension("mcap.reindex.tmp");
             fs::write(&tmp, new_bytes).map_err(io(&tmp))?;
             fs::rename(&tmp, &path).map_err(io(&path))?;
@@ -347,6 +431,7 @@ pub fn reindex(dir: impl AsRef<Path>) -> Result<ReindexReport, ReindexError> {
         Ok(old) => old.custom_data,
         Err(_) => recorded,
     };
+    mark_repair(&mut metadata.custom_data, &notes, &has_end);
     writer::write_metadata(dir, &metadata)?;
     Ok(ReindexReport {
         files: reports,

@@ -260,7 +260,11 @@ def test_sigkilled_writer_reindexed_reads_in_rosbags(bins: Path, tmp_path: Path)
     assert listed == deserialized
     assert sum(deserialized.values()) >= must_have
     doc = YAML(typ='safe').load((bag / 'metadata.yaml').read_text())
-    assert doc['rosbag2_bagfile_information']['custom_data'] == {'task': 'square'}
+    custom = doc['rosbag2_bagfile_information']['custom_data']
+    # The repair is recorded (issue 15, decision 0010); the writer's own data is kept.
+    assert custom.pop('repaired') == 'reindex'
+    assert 'messages kept' in custom.pop('repair_note')
+    assert custom == {'task': 'square'}
 
 
 def project_typestore():

@@ -73,11 +73,13 @@ enum Cmd {
         /// Output file (.npz).
         #[arg(short, long)]
         output: PathBuf,
-        /// Task id (env_args.env_name).
-        #[arg(long, default_value = "square")]
-        task: String,
-        /// Fraction of the demos in mask/valid (the last ones; at least one of two or more).
-        #[arg(long, default_value_t = 0.1)]
+        /// Task id (env_args.env_name); must be the bags' task (custom_data.task). Default:
+        /// the bags' task, `square` if no bag names one.
+        #[arg(long)]
+        task: Option<String>,
+        /// Fraction of the demos in mask/valid (the last ones; at least one of two or more),
+        /// strictly between 0 and 1.
+        #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
         valid: f64,
     },
 }
@@ -217,6 +219,92 @@ fn print_text(v: &serde_json::Value) {
     }
 }
 
+/// The export's checks before anything is written: `--valid` in (0, 1); the task known and
+/// the bags' own (`custom_data.task`; default: theirs); every bag that opens reads completely
+/// (chunk CRCs, channels, counts: no damaged data goes into training). Bags that do not open
+/// (missing, unfinished) are left to the export, which names and skips them. A bag that
+/// `reindex` repaired (its recorder died: `custom_data.repaired`) holds part of an episode and
+/// is skipped, named on stderr (decision 0010). Returns the task and the bags to export.
+fn check_export(
+    bags: &[PathBuf],
+    task: Option<&str>,
+    valid: f64,
+) -> Result<(String, Vec<PathBuf>)> {
+    // NaN fails both comparisons.
+    anyhow::ensure!(
+        valid > 0.0 && valid < 1.0,
+        "--valid {valid}: must be a fraction strictly between 0 and 1 (the share of the demos \
+         put in mask/valid)"
+    );
+    let known: Vec<&str> = hitl_core::task::BUILTIN_TASK_FILES
+        .iter()
+        .map(|(f, _)| f.trim_end_matches(".toml"))
+        .collect();
+    let mut recorded: std::collections::BTreeMap<String, Vec<String>> = Default::default();
+    let mut kept = Vec::new();
+    for dir in bags {
+        let Ok(bag) = BagReader::open(dir) else {
+            kept.push(dir.clone());
+            continue;
+        };
+        if let Some(note) = bag.metadata().custom_data.get(reindex::REPAIRED_KEY) {
+            eprintln!(
+                "{}: skipped: repaired by {note} after its recording was cut ({}); its episode \
+                 is incomplete",
+                dir.display(),
+                bag.metadata()
+                    .custom_data
+                    .get(reindex::REPAIR_NOTE_KEY)
+                    .map_or("", String::as_str)
+            );
+            continue;
+        }
+        kept.push(dir.clone());
+        if let Some(t) = bag.metadata().custom_data.get("task") {
+            recorded
+                .entry(t.clone())
+                .or_default()
+                .push(dir.display().to_string());
+        }
+        let problems = bag
+            .check()
+            .with_context(|| format!("refusing to export the damaged bag {}", dir.display()))?;
+        if !problems.is_empty() {
+            let list: Vec<String> = problems.iter().map(ToString::to_string).collect();
+            anyhow::bail!(
+                "refusing to export the inconsistent bag {}:\n  {}",
+                dir.display(),
+                list.join("\n  ")
+            );
+        }
+    }
+    let task = match task {
+        Some(t) => t.to_owned(),
+        None if recorded.len() > 1 => anyhow::bail!(
+            "the bags are of several tasks ({}); export one task at a time",
+            recorded.keys().cloned().collect::<Vec<_>>().join(", ")
+        ),
+        None => recorded
+            .keys()
+            .next()
+            .cloned()
+            .unwrap_or_else(|| "square".into()),
+    };
+    anyhow::ensure!(
+        known.contains(&task.as_str()),
+        "--task {task:?}: unknown task (valid: {})",
+        known.join(", ")
+    );
+    if let Some((other, dirs)) = recorded.iter().find(|(t, _)| **t != task) {
+        anyhow::bail!(
+            "--task {task}: {} recorded task {other}, not {task} (omit --task to use the bags' \
+             own)",
+            dirs.join(", ")
+        );
+    }
+    Ok((task, kept))
+}
+
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Info { dirs, json, verify } => {
@@ -291,6 +379,7 @@ fn main() -> Result<()> {
             task,
             valid,
         } => {
+            let (task, bags) = check_export(&bags, task.as_deref(), valid)?;
             let summary = bags::export::export_npz(&bags, &output, &task, valid)
                 .with_context(|| format!("cannot write {}", output.display()))?;
             for s in &summary.skipped {
