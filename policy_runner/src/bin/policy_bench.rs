@@ -1,0 +1,162 @@
+//! `policy_bench`: training throughput (sequences per second, batch 100, length 10, the
+//! full-size robomimic model) and inference latency per step (batch 1) on synthetic data.
+//! Prints the figures, then one JSON line. `--threads 1` (default) gives per-core figures.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Parser;
+
+use policy_runner::data::{ActionScaling, Dataset, Demo};
+use policy_runner::model::ModelConfig;
+use policy_runner::rng::Rng;
+use policy_runner::train::{TrainConfig, Trainer};
+use policy_runner::{ObsKey, Policy};
+
+#[derive(Parser)]
+#[command(name = "policy_bench", about = "BC-RNN training and inference figures")]
+struct Args {
+    /// Threads for candle and rayon (training; inference is always one thread).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Timed training steps (after 2 warm-up steps); the median is reported.
+    #[arg(long, default_value_t = 15)]
+    train_steps: usize,
+    /// Timed inference steps (after 200 warm-up steps).
+    #[arg(long, default_value_t = 5000)]
+    infer_steps: usize,
+    /// Observation dimension (30: the 2,004,475-parameter model of the design notes).
+    #[arg(long, default_value_t = 30)]
+    obs_dim: usize,
+    /// Windows per batch.
+    #[arg(long, default_value_t = 100)]
+    batch: usize,
+    /// LSTM hidden size.
+    #[arg(long, default_value_t = 400)]
+    hidden: usize,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn main() -> anyhow::Result<()> {
+    let a = Args::parse();
+    std::env::set_var("RAYON_NUM_THREADS", a.threads.to_string());
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build_global()
+        .ok();
+    let mut rng = Rng::new(0, 77);
+    let demos: Vec<Demo> = (0..20)
+        .map(|i| {
+            let len = 100;
+            Demo {
+                name: format!("demo_{i}"),
+                len,
+                obs: (0..len * a.obs_dim)
+                    .map(|_| rng.uniform_f32() - 0.5)
+                    .collect(),
+                actions: (0..len * 7)
+                    .map(|_| rng.uniform_f32() * 1.8 - 0.9)
+                    .collect(),
+            }
+        })
+        .collect();
+    let data = Dataset {
+        path: PathBuf::from("synthetic"),
+        sha256: String::new(),
+        task: "bench".into(),
+        obs_keys: vec![
+            ObsKey::new("robot0_eef_pos", 3),
+            ObsKey::new("object", a.obs_dim - 3),
+        ],
+        scaling: ActionScaling {
+            max_delta_pos_m: 0.05,
+            max_delta_rot_rad: 0.5,
+        },
+        valid: demos[18..].to_vec(),
+        train: demos[..18].to_vec(),
+    };
+    let model = ModelConfig {
+        hidden: a.hidden,
+        ..ModelConfig::robomimic(a.obs_dim)
+    };
+    let params = model.param_count();
+    let tc = TrainConfig {
+        batch: a.batch,
+        threads: a.threads,
+        ..TrainConfig::new(1)
+    };
+    let mut t = Trainer::new(data, model.clone(), tc, "bench".into())?;
+    for _ in 0..2 {
+        t.train_step()?;
+    }
+    let mut times = Vec::with_capacity(a.train_steps);
+    for _ in 0..a.train_steps {
+        let s = Instant::now();
+        t.train_step()?;
+        times.push(s.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let step_s = quantile(&times, 0.5);
+    let seq_per_s = a.batch as f64 / step_s;
+    println!(
+        "train: {params} parameters, batch {}, T {}, {} threads: median step {:.1} ms (min {:.1}, max {:.1}) = {:.0} seq/s ({:.0} seq/s per core)",
+        a.batch,
+        model.seq_len,
+        a.threads,
+        step_s * 1e3,
+        times[0] * 1e3,
+        times[times.len() - 1] * 1e3,
+        seq_per_s,
+        seq_per_s / a.threads as f64
+    );
+
+    let dir = std::env::temp_dir().join(format!("policy_bench_{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let ck = dir.join("bench.safetensors");
+    t.save(&ck)?;
+    let mut p = Policy::load(&ck).context("loading the benchmark checkpoint")?;
+    std::fs::remove_dir_all(&dir).ok();
+    let obs: Vec<Vec<f32>> = (0..64)
+        .map(|_| (0..a.obs_dim).map(|_| rng.uniform_f32() - 0.5).collect())
+        .collect();
+    for i in 0..200 {
+        p.act(&obs[i % 64])?;
+    }
+    let mut lat = Vec::with_capacity(a.infer_steps);
+    let mut sink = 0.0f32;
+    for i in 0..a.infer_steps {
+        let s = Instant::now();
+        let act = p.act(&obs[i % 64])?;
+        lat.push(s.elapsed().as_secs_f64() * 1e6);
+        sink += act[0];
+    }
+    lat.sort_by(f64::total_cmp);
+    let (p50, p99) = (quantile(&lat, 0.5), quantile(&lat, 0.99));
+    println!(
+        "inference: batch 1, one thread, {} steps: p50 {p50:.0} µs, p99 {p99:.0} µs, max {:.0} µs (checksum {sink:.3})",
+        a.infer_steps,
+        lat[lat.len() - 1]
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "params": params,
+            "obs_dim": a.obs_dim,
+            "batch": a.batch,
+            "seq_len": model.seq_len,
+            "hidden": a.hidden,
+            "threads": a.threads,
+            "train_step_ms_median": step_s * 1e3,
+            "train_seq_per_s": seq_per_s,
+            "train_seq_per_s_per_core": seq_per_s / a.threads as f64,
+            "infer_us_p50": p50,
+            "infer_us_p99": p99,
+            "infer_us_max": lat[lat.len() - 1],
+        })
+    );
+    Ok(())
+}

@@ -1,0 +1,169 @@
+//! `policy_runner`: the BC-RNN trainer (`policy_runner train ...`) and, built with the feature
+//! `node`, the ROS 2 node that deploys a checkpoint in the TAMP-gated loop (any other first
+//! argument goes to the node).
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use policy_runner::data::Dataset;
+use policy_runner::model::ModelConfig;
+use policy_runner::train::{git_commit, TrainConfig, Trainer};
+
+#[derive(Parser)]
+#[command(
+    name = "policy_runner",
+    about = "BC-RNN policies for the TAMP-gated loop",
+    version
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train robomimic's BC-RNN-GMM on the .npz that `hitl_bags export` writes.
+    Train(TrainArgs),
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// The training data (`hitl_bags export ... -o DEMOS.npz`).
+    #[arg(long)]
+    data: PathBuf,
+    /// The task; must be the data's `env_name`.
+    #[arg(long)]
+    task: String,
+    /// Output folder (config.json, log.jsonl, ckpt_<step>.safetensors, last.safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the weights and the batches.
+    #[arg(long)]
+    seed: u64,
+    /// Optimizer updates in all (robomimic's paper schedule: 200000).
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Windows per batch.
+    #[arg(long, default_value_t = 100)]
+    batch: usize,
+    /// Learning rate (Adam).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Steps between checkpoints (each with the validation loss).
+    #[arg(long, default_value_t = 500)]
+    ckpt_every: u64,
+    /// Steps between log.jsonl lines.
+    #[arg(long, default_value_t = 100)]
+    log_every: u64,
+    /// CPU threads for candle and rayon (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Continue the run of this checkpoint (same data, seed, batch, lr) up to --steps.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// LSTM hidden size.
+    #[arg(long, default_value_t = 400)]
+    hidden: usize,
+    /// LSTM layers.
+    #[arg(long, default_value_t = 2)]
+    layers: usize,
+    /// GMM modes.
+    #[arg(long, default_value_t = 5)]
+    modes: usize,
+    /// Training window length and deployment reset period.
+    #[arg(long, default_value_t = 10)]
+    seq_len: usize,
+}
+
+fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    // candle's CPU kernels read RAYON_NUM_THREADS; rayon's global pool is set to the same.
+    std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .ok();
+    let data = Dataset::load(&a.data, &a.task)
+        .with_context(|| format!("refusing the training data {}", a.data.display()))?;
+    let mut tc = TrainConfig::new(a.seed);
+    tc.steps = a.steps;
+    tc.batch = a.batch;
+    tc.lr = a.lr;
+    tc.ckpt_every = a.ckpt_every;
+    tc.log_every = a.log_every;
+    tc.threads = threads;
+    let commit = git_commit(&std::env::current_dir().unwrap_or_default());
+    let mut trainer = match &a.resume {
+        Some(ck) => Trainer::resume(data, ck, tc, commit)
+            .with_context(|| format!("cannot resume from {}", ck.display()))?,
+        None => {
+            let model = ModelConfig {
+                hidden: a.hidden,
+                layers: a.layers,
+                modes: a.modes,
+                seq_len: a.seq_len,
+                ..ModelConfig::robomimic(data.obs_dim())
+            };
+            Trainer::new(data, model, tc, commit)?
+        }
+    };
+    eprintln!(
+        "policy_runner train: task {}, {} train / {} valid demos, obs {:?}, {} parameters, {} threads",
+        trainer.data().task,
+        trainer.data().train.len(),
+        trainer.data().valid.len(),
+        trainer
+            .data()
+            .obs_keys
+            .iter()
+            .map(|k| format!("{}[{}]", k.name, k.dim))
+            .collect::<Vec<_>>(),
+        trainer.model.param_count(),
+        threads
+    );
+    let bar = ProgressBar::new(trainer.config.steps);
+    if !std::io::stderr().is_terminal() {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} {msg} ETA {eta_precise}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position(trainer.step_count());
+    let summary = trainer.run(&a.out, |p| {
+        bar.set_position(p.step);
+        bar.set_message(format!("loss {:.3} {:.0} seq/s", p.loss, p.seq_per_s));
+    })?;
+    bar.finish_and_clear();
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+/// The node (feature `node`): replaced by `mod node;` when the node is built in.
+fn run_node(_args: Vec<String>) -> ! {
+    eprintln!("policy_runner was built without its node (feature `node`)");
+    std::process::exit(2)
+}
+
+const SUBCOMMANDS: [&str; 4] = ["train", "help", "--help", "-h"];
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let first = args.get(1).map(String::as_str);
+    if !first.is_some_and(|a| SUBCOMMANDS.contains(&a) || a == "--version" || a == "-V") {
+        run_node(args);
+    }
+    match Cli::parse().command {
+        Command::Train(a) => train(a),
+    }
+}

@@ -1,0 +1,204 @@
+//! The LSTM recurrence as one candle custom op with its own backward pass (backpropagation
+//! through time written out): candle's autograd over per-step `narrow`s of the gate vector
+//! allocates a zero-padded copy of the whole tensor for every slice, which dominated the step.
+//!
+//! The op takes the input projections of every step, `xw` = x·W_ihᵀ + b_ih + b_hh, time-major
+//! ((T·B) × 4H, gate order i, f, g, o as in torch) and W_hh (4H × H), and returns the hidden
+//! states of every step ((T·B) × H), starting from zero state. Its backward returns the
+//! gradient of `xw` (from which autograd finishes W_ih, the biases and the input) and of W_hh.
+
+use std::sync::Mutex;
+
+use candle_core::{CpuStorage, CustomOp2, Device, Layout, Shape, Tensor};
+
+/// Logistic function.
+#[inline]
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// The activated gates of one step for one row: `pre` (4H) in, `gates` (4H: i, f, g, o
+/// activated), the new cell `c` (H, updated in place from the previous cell), `tc` = tanh(c)
+/// and the hidden state `h` (H) out.
+#[inline]
+pub(crate) fn cell(pre: &[f32], gates: &mut [f32], c: &mut [f32], tc: &mut [f32], h: &mut [f32]) {
+    let n = h.len();
+    for j in 0..n {
+        let i = sigmoid(pre[j]);
+        let f = sigmoid(pre[n + j]);
+        let g = pre[2 * n + j].tanh();
+        let o = sigmoid(pre[3 * n + j]);
+        let cn = f * c[j] + i * g;
+        let t = cn.tanh();
+        gates[j] = i;
+        gates[n + j] = f;
+        gates[2 * n + j] = g;
+        gates[3 * n + j] = o;
+        c[j] = cn;
+        tc[j] = t;
+        h[j] = o * t;
+    }
+}
+
+struct Cache {
+    /// Activated gates, (T·B) × 4H.
+    gates: Vec<f32>,
+    /// Cells, (T·B) × H.
+    c: Vec<f32>,
+    /// tanh of the cells, (T·B) × H.
+    tc: Vec<f32>,
+    /// Hidden states, (T·B) × H.
+    h: Vec<f32>,
+}
+
+/// The recurrence over `t` steps of `b` rows with hidden size `h`.
+pub(crate) struct LstmSeq {
+    pub t: usize,
+    pub b: usize,
+    pub h: usize,
+    cache: Mutex<Option<Cache>>,
+}
+
+impl LstmSeq {
+    pub(crate) fn new(t: usize, b: usize, h: usize) -> LstmSeq {
+        LstmSeq {
+            t,
+            b,
+            h,
+            cache: Mutex::new(None),
+        }
+    }
+}
+
+fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+    let v = s.as_slice::<f32>()?;
+    let (a, b) = l
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("lstm: {what} is not contiguous")))?;
+    Ok(&v[a..b])
+}
+
+impl CustomOp2 for LstmSeq {
+    fn name(&self) -> &'static str {
+        "lstm-seq"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (t_len, b, h) = (self.t, self.b, self.h);
+        let xw = slice(s1, l1, "xw")?;
+        let w = slice(s2, l2, "w_hh")?;
+        if xw.len() != t_len * b * 4 * h || w.len() != 4 * h * h {
+            return Err(candle_core::Error::Msg(format!(
+                "lstm: xw has {} values, w_hh {} (T {t_len}, B {b}, H {h})",
+                xw.len(),
+                w.len()
+            )));
+        }
+        let dev = Device::Cpu;
+        // W_hhᵀ (H × 4H) contiguous: h·W_hhᵀ reads it row by row.
+        let wt = Tensor::from_slice(w, (4 * h, h), &dev)?.t()?.contiguous()?;
+        let mut gates = vec![0.0f32; t_len * b * 4 * h];
+        let mut c = vec![0.0f32; t_len * b * h];
+        let mut tc = vec![0.0f32; t_len * b * h];
+        let mut hs = vec![0.0f32; t_len * b * h];
+        let mut c_prev = vec![0.0f32; b * h];
+        for t in 0..t_len {
+            let x_t = &xw[t * b * 4 * h..(t + 1) * b * 4 * h];
+            let pre: Vec<f32> = if t == 0 {
+                x_t.to_vec()
+            } else {
+                let hp = Tensor::from_slice(&hs[(t - 1) * b * h..t * b * h], (b, h), &dev)?;
+                let mut r = hp.matmul(&wt)?.flatten_all()?.to_vec1::<f32>()?;
+                for (r, x) in r.iter_mut().zip(x_t) {
+                    *r += x;
+                }
+                r
+            };
+            for row in 0..b {
+                let o4 = (t * b + row) * 4 * h;
+                let o1 = (t * b + row) * h;
+                let cp = &mut c_prev[row * h..(row + 1) * h];
+                cell(
+                    &pre[row * 4 * h..(row + 1) * 4 * h],
+                    &mut gates[o4..o4 + 4 * h],
+                    cp,
+                    &mut tc[o1..o1 + h],
+                    &mut hs[o1..o1 + h],
+                );
+                c[o1..o1 + h].copy_from_slice(cp);
+            }
+        }
+        let out = hs.clone();
+        *self.cache.lock().unwrap_or_else(|e| e.into_inner()) = Some(Cache {
+            gates,
+            c,
+            tc,
+            h: hs,
+        });
+        Ok((CpuStorage::F32(out), Shape::from((t_len * b, h))))
+    }
+
+    fn bwd(
+        &self,
+        _xw: &Tensor,
+        w_hh: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (t_len, b, h) = (self.t, self.b, self.h);
+        let cache = self
+            .cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .ok_or_else(|| candle_core::Error::Msg("lstm: backward without forward".into()))?;
+        let gy = grad_res.flatten_all()?.to_vec1::<f32>()?;
+        let w = w_hh.detach();
+        let dev = Device::Cpu;
+        let mut dg = vec![0.0f32; t_len * b * 4 * h];
+        let mut dh_next = vec![0.0f32; b * h];
+        let mut dc_next = vec![0.0f32; b * h];
+        for t in (0..t_len).rev() {
+            for row in 0..b {
+                let o4 = (t * b + row) * 4 * h;
+                let o1 = (t * b + row) * h;
+                let g = &cache.gates[o4..o4 + 4 * h];
+                let d = &mut dg[o4..o4 + 4 * h];
+                for j in 0..h {
+                    let (i, f, gg, o) = (g[j], g[h + j], g[2 * h + j], g[3 * h + j]);
+                    let tcj = cache.tc[o1 + j];
+                    let dh = gy[o1 + j] + dh_next[row * h + j];
+                    let dc = dh * o * (1.0 - tcj * tcj) + dc_next[row * h + j];
+                    let cp = if t == 0 { 0.0 } else { cache.c[o1 - b * h + j] };
+                    d[j] = dc * gg * i * (1.0 - i);
+                    d[h + j] = dc * cp * f * (1.0 - f);
+                    d[2 * h + j] = dc * i * (1.0 - gg * gg);
+                    d[3 * h + j] = dh * tcj * o * (1.0 - o);
+                    dc_next[row * h + j] = dc * f;
+                }
+            }
+            if t > 0 {
+                let d_t =
+                    Tensor::from_slice(&dg[t * b * 4 * h..(t + 1) * b * 4 * h], (b, 4 * h), &dev)?;
+                dh_next = d_t.matmul(&w)?.flatten_all()?.to_vec1::<f32>()?;
+            }
+        }
+        // dW_hh = Σ_{t ≥ 1} dG_tᵀ · h_{t−1}: one product over all steps.
+        let dw = if t_len > 1 {
+            let dgs = Tensor::from_slice(&dg[b * 4 * h..], ((t_len - 1) * b, 4 * h), &dev)?;
+            let hp =
+                Tensor::from_slice(&cache.h[..(t_len - 1) * b * h], ((t_len - 1) * b, h), &dev)?;
+            dgs.t()?.matmul(&hp)?
+        } else {
+            Tensor::zeros((4 * h, h), candle_core::DType::F32, &dev)?
+        };
+        let dxw = Tensor::from_vec(dg, (t_len * b, 4 * h), &dev)?;
+        Ok((Some(dxw), Some(dw)))
+    }
+}

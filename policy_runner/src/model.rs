@@ -1,0 +1,417 @@
+//! The network: robomimic's BC-RNN-GMM (`RNNGMMActorNetwork`, v0.3.0) for flat low-dim
+//! observations. A stack of LSTM layers (torch's equations, gate order i, f, g, o, two bias
+//! vectors) over the observation, no MLP after it, and a GMM head: per mode a mean (tanh), a
+//! scale (softplus + `min_std`) and a mixture logit. Loss: −mean log-likelihood of the actions
+//! over every step of every window.
+//!
+//! Parameters are named as in torch with robomimic's `policy.nets.` prefixes and inner `.nets`
+//! dropped: `rnn.weight_ih_l{k}`, `rnn.weight_hh_l{k}`, `rnn.bias_ih_l{k}`, `rnn.bias_hh_l{k}`,
+//! `decoder.{mean,scale,logits}.{weight,bias}`.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor, D};
+
+use crate::lstm::LstmSeq;
+use crate::rng::{Rng, STREAM_INIT};
+use crate::{Error, ACTION_DIM};
+
+/// The model's sizes.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelConfig {
+    /// Flat observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension (7).
+    pub action_dim: usize,
+    /// LSTM hidden size (robomimic: 400).
+    pub hidden: usize,
+    /// LSTM layers (2).
+    pub layers: usize,
+    /// GMM modes (5).
+    pub modes: usize,
+    /// Training window and deployment reset period, steps (10).
+    pub seq_len: usize,
+    /// Added to the softplus scales in training (1e-4).
+    pub min_std: f64,
+    /// The fixed scale at deployment (robomimic's `low_noise_eval`: 1e-4).
+    pub eval_std: f64,
+}
+
+impl ModelConfig {
+    /// robomimic's low-dim BC-RNN-GMM for `obs_dim`: hidden 400, 2 layers, 5 modes, length 10.
+    pub fn robomimic(obs_dim: usize) -> ModelConfig {
+        ModelConfig {
+            obs_dim,
+            action_dim: ACTION_DIM,
+            hidden: 400,
+            layers: 2,
+            modes: 5,
+            seq_len: 10,
+            min_std: 1e-4,
+            eval_std: 1e-4,
+        }
+    }
+
+    /// Checks the sizes.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Config {
+                field: field.into(),
+                reason: reason.into(),
+            })
+        };
+        if self.obs_dim == 0 {
+            return bad("obs_dim", "must be positive");
+        }
+        if self.action_dim != ACTION_DIM {
+            return bad("action_dim", "must be 7");
+        }
+        if self.hidden == 0 || self.layers == 0 || self.modes == 0 || self.seq_len == 0 {
+            return bad("hidden/layers/modes/seq_len", "must be positive");
+        }
+        if !(self.min_std >= 0.0 && self.eval_std > 0.0) {
+            return bad("min_std/eval_std", "must be non-negative / positive");
+        }
+        Ok(())
+    }
+
+    /// Names and shapes of the parameters, in their fixed order.
+    pub fn param_specs(&self) -> Vec<(String, Vec<usize>)> {
+        let (h, k, a) = (self.hidden, self.modes, self.action_dim);
+        let mut v = Vec::new();
+        for l in 0..self.layers {
+            let input = if l == 0 { self.obs_dim } else { h };
+            v.push((format!("rnn.weight_ih_l{l}"), vec![4 * h, input]));
+            v.push((format!("rnn.weight_hh_l{l}"), vec![4 * h, h]));
+            v.push((format!("rnn.bias_ih_l{l}"), vec![4 * h]));
+            v.push((format!("rnn.bias_hh_l{l}"), vec![4 * h]));
+        }
+        for (name, out) in [("mean", k * a), ("scale", k * a), ("logits", k)] {
+            v.push((format!("decoder.{name}.weight"), vec![out, h]));
+            v.push((format!("decoder.{name}.bias"), vec![out]));
+        }
+        v
+    }
+
+    /// Number of parameters.
+    pub fn param_count(&self) -> usize {
+        self.param_specs()
+            .iter()
+            .map(|(_, s)| s.iter().product::<usize>())
+            .sum()
+    }
+}
+
+/// The parameters, as flat `f32` vectors in [`ModelConfig::param_specs`] order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Params {
+    /// Names.
+    pub names: Vec<String>,
+    /// Shapes.
+    pub shapes: Vec<Vec<usize>>,
+    /// Values.
+    pub data: Vec<Vec<f32>>,
+}
+
+impl Params {
+    /// torch's default initialisation from our seeded generator: LSTM weights and biases
+    /// U(−1/√H, 1/√H); linear weights and biases U(−1/√fan_in, 1/√fan_in).
+    pub fn init(cfg: &ModelConfig, seed: u64) -> Params {
+        let mut rng = Rng::new(seed, STREAM_INIT);
+        let specs = cfg.param_specs();
+        let mut data = Vec::with_capacity(specs.len());
+        for (_, shape) in &specs {
+            // torch's LSTM bound is 1/√H; the decoder's fan-in is the hidden size too.
+            let bound = 1.0 / (cfg.hidden as f32).sqrt();
+            let n: usize = shape.iter().product();
+            data.push(
+                (0..n)
+                    .map(|_| (2.0 * rng.uniform_f32() - 1.0) * bound)
+                    .collect(),
+            );
+        }
+        Params {
+            names: specs.iter().map(|s| s.0.clone()).collect(),
+            shapes: specs.into_iter().map(|s| s.1).collect(),
+            data,
+        }
+    }
+
+    /// The parameters as candle tensors.
+    pub fn tensors(&self) -> Result<Vec<Tensor>, Error> {
+        self.shapes
+            .iter()
+            .zip(&self.data)
+            .map(|(s, d)| Ok(Tensor::from_slice(d, s.as_slice(), &Device::Cpu)?))
+            .collect()
+    }
+
+    /// The parameters by name (for safetensors).
+    pub fn tensor_map(&self) -> Result<HashMap<String, Tensor>, Error> {
+        Ok(self.names.iter().cloned().zip(self.tensors()?).collect())
+    }
+
+    /// Takes the parameters of `cfg` from `map`: a missing tensor, a wrong shape or dtype is an
+    /// error naming the tensor (the `Err` holds the name and the reason).
+    pub fn from_map(
+        cfg: &ModelConfig,
+        map: &HashMap<String, Tensor>,
+    ) -> Result<Params, (String, String)> {
+        let specs = cfg.param_specs();
+        let mut data = Vec::with_capacity(specs.len());
+        for (name, shape) in &specs {
+            let t = map
+                .get(name)
+                .ok_or_else(|| (name.clone(), "missing".to_string()))?;
+            if t.dims() != shape.as_slice() {
+                return Err((
+                    name.clone(),
+                    format!("shape {:?}, the sidecar's model needs {shape:?}", t.dims()),
+                ));
+            }
+            if t.dtype() != DType::F32 {
+                return Err((name.clone(), format!("dtype {:?}, expected F32", t.dtype())));
+            }
+            let v = t
+                .flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(|e| (name.clone(), e.to_string()))?;
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err((name.clone(), format!("non-finite value at {i}")));
+            }
+            data.push(v);
+        }
+        if let Some(extra) = map.keys().find(|k| !specs.iter().any(|(n, _)| n == *k)) {
+            return Err((extra.clone(), "not a parameter of this model".into()));
+        }
+        Ok(Params {
+            names: specs.iter().map(|s| s.0.clone()).collect(),
+            shapes: specs.into_iter().map(|s| s.1).collect(),
+            data,
+        })
+    }
+}
+
+/// Index of a parameter in [`ModelConfig::param_specs`] order.
+struct Ix;
+impl Ix {
+    fn w_ih(l: usize) -> usize {
+        4 * l
+    }
+    fn w_hh(l: usize) -> usize {
+        4 * l + 1
+    }
+    fn b_ih(l: usize) -> usize {
+        4 * l + 2
+    }
+    fn b_hh(l: usize) -> usize {
+        4 * l + 3
+    }
+    fn head(cfg: &ModelConfig, i: usize) -> usize {
+        4 * cfg.layers + i
+    }
+}
+
+fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    x.matmul(&w.t()?)?.broadcast_add(b)
+}
+
+fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+    // max(x, 0) + log(1 + exp(−|x|)).
+    x.relu()? + x.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?
+}
+
+fn log_sum_exp(x: &Tensor) -> candle_core::Result<Tensor> {
+    let m = x.max_keepdim(D::Minus1)?.detach();
+    x.broadcast_sub(&m)?
+        .exp()?
+        .sum_keepdim(D::Minus1)?
+        .log()?
+        .add(&m)?
+        .squeeze(D::Minus1)
+}
+
+/// The LSTM stack over a time-major batch: `obs` ((T·B) × obs_dim) → last layer's hidden
+/// states ((T·B) × H), from zero state. `p` in [`ModelConfig::param_specs`] order (tensors or
+/// candle `Var`s).
+pub fn rnn_forward(
+    cfg: &ModelConfig,
+    p: &[Tensor],
+    obs: &Tensor,
+    t: usize,
+    b: usize,
+) -> Result<Tensor, Error> {
+    let mut x = obs.clone();
+    for l in 0..cfg.layers {
+        let bias = (&p[Ix::b_ih(l)] + &p[Ix::b_hh(l)])?;
+        let xw = linear(&x, &p[Ix::w_ih(l)], &bias)?.contiguous()?;
+        x = xw.apply_op2(&p[Ix::w_hh(l)], LstmSeq::new(t, b, cfg.hidden))?;
+    }
+    Ok(x)
+}
+
+/// The GMM head's raw outputs for hidden states `h` (N × H): means (N × K × A, tanh), training
+/// scales (N × K × A, softplus + min_std) and mixture logits (N × K).
+pub fn gmm_head(
+    cfg: &ModelConfig,
+    p: &[Tensor],
+    h: &Tensor,
+) -> Result<(Tensor, Tensor, Tensor), Error> {
+    let n = h.dim(0)?;
+    let (k, a) = (cfg.modes, cfg.action_dim);
+    let mean = linear(h, &p[Ix::head(cfg, 0)], &p[Ix::head(cfg, 1)])?
+        .tanh()?
+        .reshape((n, k, a))?;
+    let scale = softplus(&linear(h, &p[Ix::head(cfg, 2)], &p[Ix::head(cfg, 3)])?)?
+        .affine(1.0, cfg.min_std)?
+        .reshape((n, k, a))?;
+    let logits = linear(h, &p[Ix::head(cfg, 4)], &p[Ix::head(cfg, 5)])?;
+    Ok((mean, scale, logits))
+}
+
+/// −mean log-likelihood of `actions` (N × A) under the mixture of diagonal Gaussians
+/// (robomimic: `MixtureSameFamily(Categorical(logits), Independent(Normal(mean, scale), 1))`).
+pub fn gmm_nll(
+    mean: &Tensor,
+    scale: &Tensor,
+    logits: &Tensor,
+    actions: &Tensor,
+) -> Result<Tensor, Error> {
+    let (n, _k, a) = mean.dims3()?;
+    let act = actions.reshape((n, 1, a))?;
+    let z = act.broadcast_sub(mean)?.div(scale)?;
+    let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let log_n = ((z.sqr()? * -0.5)? - scale.log()?)?
+        .sum(D::Minus1)?
+        .affine(1.0, -(a as f64) * half_log_2pi)?;
+    let log_mix = logits.broadcast_sub(&log_sum_exp(logits)?.unsqueeze(1)?)?;
+    let lp = log_sum_exp(&(log_mix + log_n)?)?;
+    Ok(lp.mean_all()?.neg()?)
+}
+
+/// The training loss of a time-major batch (`obs` (T·B) × obs_dim, `actions` (T·B) × 7).
+pub fn loss(
+    cfg: &ModelConfig,
+    p: &[Tensor],
+    obs: &Tensor,
+    actions: &Tensor,
+    t: usize,
+    b: usize,
+) -> Result<Tensor, Error> {
+    let h = rnn_forward(cfg, p, obs, t, b)?;
+    let (mean, scale, logits) = gmm_head(cfg, p, &h)?;
+    gmm_nll(&mean, &scale, &logits, actions)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    fn tiny() -> ModelConfig {
+        ModelConfig {
+            obs_dim: 5,
+            hidden: 6,
+            layers: 2,
+            modes: 3,
+            seq_len: 4,
+            ..ModelConfig::robomimic(5)
+        }
+    }
+
+    /// The same LSTM with candle's autograd over plain ops (the reference for the custom op).
+    fn reference_rnn(cfg: &ModelConfig, p: &[Tensor], obs: &Tensor, t: usize, b: usize) -> Tensor {
+        let hsz = cfg.hidden;
+        let mut x: Vec<Tensor> = (0..t).map(|s| obs.narrow(0, s * b, b).unwrap()).collect();
+        for l in 0..cfg.layers {
+            let mut h = Tensor::zeros((b, hsz), DType::F32, &Device::Cpu).unwrap();
+            let mut c = h.clone();
+            let mut out = Vec::new();
+            for xs in &x {
+                let g = (linear(xs, &p[Ix::w_ih(l)], &p[Ix::b_ih(l)]).unwrap()
+                    + linear(&h, &p[Ix::w_hh(l)], &p[Ix::b_hh(l)]).unwrap())
+                .unwrap();
+                let gs = g.chunk(4, 1).unwrap();
+                let i = candle_nn::ops::sigmoid(&gs[0]).unwrap();
+                let f = candle_nn::ops::sigmoid(&gs[1]).unwrap();
+                let gg = gs[2].tanh().unwrap();
+                let o = candle_nn::ops::sigmoid(&gs[3]).unwrap();
+                c = ((f * &c).unwrap() + (i * gg).unwrap()).unwrap();
+                h = (o * c.tanh().unwrap()).unwrap();
+                out.push(h.clone());
+            }
+            x = out;
+        }
+        Tensor::cat(&x, 0).unwrap()
+    }
+
+    #[test]
+    fn custom_lstm_matches_autograd_reference_in_value_and_gradient() {
+        let cfg = tiny();
+        let params = Params::init(&cfg, 3);
+        let vars: Vec<Var> = params
+            .tensors()
+            .unwrap()
+            .iter()
+            .map(|t| Var::from_tensor(t).unwrap())
+            .collect();
+        let p: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let (t, b) = (4, 3);
+        let mut rng = Rng::new(1, 5);
+        let obs: Vec<f32> = (0..t * b * cfg.obs_dim)
+            .map(|_| rng.uniform_f32() * 2.0 - 1.0)
+            .collect();
+        let obs = Tensor::from_vec(obs, (t * b, cfg.obs_dim), &Device::Cpu).unwrap();
+        let w: Vec<f32> = (0..t * b * cfg.hidden).map(|_| rng.uniform_f32()).collect();
+        let w = Tensor::from_vec(w, (t * b, cfg.hidden), &Device::Cpu).unwrap();
+        let ours = rnn_forward(&cfg, &p, &obs, t, b).unwrap();
+        let refr = reference_rnn(&cfg, &p, &obs, t, b);
+        let diff = (&ours - &refr).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(diff.to_scalar::<f32>().unwrap() < 1e-6);
+        let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (refr * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for (v, name) in vars.iter().zip(&params.names).take(4 * cfg.layers) {
+            let a = g1.get(v).unwrap();
+            let r = g2.get(v).unwrap();
+            let d = (a - r)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let s = a
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(d <= 1e-5 * s.max(1.0), "{name}: max diff {d} (scale {s})");
+        }
+    }
+
+    #[test]
+    fn gmm_nll_of_one_mode_is_the_gaussian_nll() {
+        let mean = Tensor::new(&[[[0.5f32, -0.5]]], &Device::Cpu).unwrap();
+        let scale = Tensor::new(&[[[0.1f32, 0.2]]], &Device::Cpu).unwrap();
+        let logits = Tensor::new(&[[3.0f32]], &Device::Cpu).unwrap();
+        let a = Tensor::new(&[[0.6f32, -0.1]], &Device::Cpu).unwrap();
+        let l = gmm_nll(&mean, &scale, &logits, &a)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let lp = |x: f64, m: f64, s: f64| {
+            -0.5 * ((x - m) / s).powi(2) - s.ln() - 0.5 * (std::f64::consts::TAU).ln()
+        };
+        let expected = -(lp(0.6, 0.5, 0.1) + lp(-0.1, -0.5, 0.2));
+        assert!((f64::from(l) - expected).abs() < 1e-4, "{l} vs {expected}");
+    }
+
+    #[test]
+    fn robomimic_parameter_count() {
+        // robomimic's model for a 30-D input has 2,004,475 parameters (design notes).
+        assert_eq!(ModelConfig::robomimic(30).param_count(), 2_004_475);
+    }
+}
