@@ -500,6 +500,20 @@ impl EpisodeRecorder {
     }
 }
 
+/// Checks at start-up that bags can be written under `out_dir`: it exists or can be created,
+/// is a directory, and a file can be created (and removed) in it. A recorder that cannot
+/// write must fail when it starts, not at its first episode (issue 15).
+pub fn check_out_dir(out_dir: &Path) -> Result<(), RecorderError> {
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| RecorderError::Io { path, source }
+    };
+    fs::create_dir_all(out_dir).map_err(io(out_dir))?;
+    let probe = out_dir.join(format!(".recorder-write-check-{}", std::process::id()));
+    fs::write(&probe, b"").map_err(io(&probe))?;
+    fs::remove_file(&probe).map_err(io(&probe))
+}
+
 /// Bag directories under `out_dir/<task>/<robot>/` that have a storage file but no
 /// `metadata.yaml` (left by a killed recorder of `robot`), for `reindex`.
 pub fn unfinished_bags(out_dir: &Path, robot: &str) -> Vec<PathBuf> {
@@ -576,6 +590,24 @@ mod tests {
         e.header.stamp.sec = 12;
         e.header.stamp.nanosec = 5;
         cdr::encode(&e).unwrap()
+    }
+
+    #[test]
+    fn out_dir_is_checked_writable_at_start_up() {
+        let tmp = tempfile::tempdir().unwrap();
+        let fresh = tmp.path().join("a/b");
+        check_out_dir(&fresh).unwrap();
+        assert!(fresh.is_dir());
+        assert_eq!(
+            fs::read_dir(&fresh).unwrap().count(),
+            0,
+            "the probe is removed"
+        );
+        let e = check_out_dir(Path::new("/proc/nosuch")).unwrap_err();
+        assert!(e.to_string().contains("/proc/nosuch"), "{e}");
+        let file = tmp.path().join("file");
+        fs::write(&file, b"x").unwrap();
+        assert!(check_out_dir(&file).is_err());
     }
 
     fn recorder(out: &Path) -> EpisodeRecorder {

@@ -394,6 +394,64 @@ impl fmt::Display for ParamRange {
     }
 }
 
+/// What the value of a string (or each element of a string-array) parameter must be, beyond
+/// its type: names, topics and paths are checked when the node starts (and on every set), so
+/// a value that cannot work is refused with the parameter's name instead of failing later.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StringFormat {
+    /// A ROS name token (`[A-Za-z_][A-Za-z0-9_]*`, as a node name or a namespace token), e.g.
+    /// a robot name that becomes part of topic names and paths.
+    Name,
+    /// [`StringFormat::Name`] or "" (the parameter's "derive it" value).
+    NameOrEmpty,
+    /// A topic name as a node writes it: relative (`objects/estimated`), absolute or private
+    /// (`~/x`), tokens of letters, digits and `_`.
+    Topic,
+    /// A path of an existing directory.
+    ExistingDir,
+    /// [`StringFormat::ExistingDir`] or "" (none).
+    ExistingDirOrEmpty,
+}
+
+impl StringFormat {
+    /// Why `value` does not have this format, or `None`.
+    pub fn problem(self, value: &str) -> Option<String> {
+        match self {
+            Self::NameOrEmpty | Self::ExistingDirOrEmpty if value.is_empty() => None,
+            Self::Name | Self::NameOrEmpty => crate::names::validate_node_name(value)
+                .err()
+                .map(|e| e.to_string().replacen("node name", "name", 1)),
+            Self::Topic => crate::names::expand(value, "node", "/")
+                .err()
+                .map(|e| e.to_string()),
+            Self::ExistingDir | Self::ExistingDirOrEmpty => {
+                let path = std::path::Path::new(value);
+                match std::fs::metadata(path) {
+                    Ok(m) if m.is_dir() => None,
+                    Ok(_) => Some(format!("{value} is not a directory")),
+                    Err(e) => Some(format!("directory {value}: {e}")),
+                }
+            }
+        }
+    }
+}
+
+impl fmt::Display for StringFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Name => "a name: letters, digits and `_`, not starting with a digit",
+            Self::NameOrEmpty => {
+                "\"\" or a name: letters, digits and `_`, not starting with a digit"
+            }
+            Self::Topic => {
+                "a topic name: `/`-separated tokens of letters, digits and `_`, e.g. objects/estimated"
+            }
+            Self::ExistingDir => "an existing directory",
+            Self::ExistingDirOrEmpty => "\"\" or an existing directory",
+        })
+    }
+}
+
 /// The declaration of one parameter: name, type, default, units, valid range, description.
 ///
 /// ```
@@ -412,6 +470,7 @@ pub struct ParamDecl {
     units: Option<String>,
     range: Option<ParamRange>,
     length: Option<usize>,
+    format: Option<StringFormat>,
     description: String,
     read_only: bool,
 }
@@ -426,6 +485,7 @@ impl ParamDecl {
             units: None,
             range: None,
             length: None,
+            format: None,
             description: String::new(),
             read_only: false,
         }
@@ -522,6 +582,18 @@ impl ParamDecl {
             choices.iter().map(|c| (*c).to_owned()).collect(),
         ));
         self
+    }
+
+    /// Requires a string (array) parameter's values to have `format` (checked at start-up).
+    #[must_use]
+    pub fn format(mut self, format: StringFormat) -> Self {
+        self.format = Some(format);
+        self
+    }
+
+    /// The required format of a string (array) parameter.
+    pub fn string_format(&self) -> Option<StringFormat> {
+        self.format
     }
 
     /// Requires an array parameter to have exactly `len` elements.
@@ -623,6 +695,11 @@ impl ParamDecl {
                 )));
             }
         }
+        if self.format.is_some()
+            && !matches!(self.param_type, ParamType::String | ParamType::StringArray)
+        {
+            return Err(bad("a format applies to string parameters only".into()));
+        }
         if self.length.is_some() && !self.param_type.is_array() {
             return Err(bad("a length applies to array parameters only".into()));
         }
@@ -666,6 +743,29 @@ impl ParamDecl {
                 });
             }
         }
+        if let Some(format) = self.format {
+            let strings: Vec<&str> = match &value {
+                ParamValue::String(s) => vec![s.as_str()],
+                ParamValue::StringArray(v) => v.iter().map(String::as_str).collect(),
+                _ => Vec::new(),
+            };
+            // A default that names a directory is checked when it is used, not when declared.
+            let checked = !matches!(origin, ParamOrigin::Default)
+                || !matches!(
+                    format,
+                    StringFormat::ExistingDir | StringFormat::ExistingDirOrEmpty
+                );
+            for s in strings.into_iter().filter(|_| checked) {
+                if let Some(reason) = format.problem(s) {
+                    return Err(ParamError::BadFormat {
+                        name: self.name.clone(),
+                        value: s.to_owned(),
+                        reason: format!("{reason}; expected {format}"),
+                        origin: origin.clone(),
+                    });
+                }
+            }
+        }
         if let (Some(len), Some(got)) = (self.length, value.array_len()) {
             if len != got {
                 return Err(ParamError::WrongLength {
@@ -694,6 +794,9 @@ impl ParamDecl {
         }
         if let Some(l) = self.length {
             line.push_str(&format!(", {l} elements"));
+        }
+        if let Some(f) = self.format {
+            line.push_str(&format!(", {f}"));
         }
         if self.read_only {
             line.push_str(", read-only");
@@ -778,6 +881,18 @@ pub enum ParamError {
         range: String,
         /// The parameter's units (may be empty).
         units: String,
+        /// Where it came from.
+        origin: ParamOrigin,
+    },
+    /// A string that is not a valid name, topic or path for the parameter.
+    #[error("parameter `{name}` = {value:?} (from {origin}) is invalid: {reason}")]
+    BadFormat {
+        /// The parameter.
+        name: String,
+        /// The given value (the offending element, for arrays).
+        value: String,
+        /// What is wrong with it and what the parameter takes.
+        reason: String,
         /// Where it came from.
         origin: ParamOrigin,
     },
@@ -1287,6 +1402,53 @@ mod tests {
             name: name.into(),
             value: value.into(),
         }
+    }
+
+    /// Issue 15: names, topics and directories are refused at start-up with the parameter's
+    /// name, the value and what it takes.
+    #[test]
+    fn names_topics_and_directories_are_checked_with_the_parameter_named() {
+        let tmp = std::env::temp_dir();
+        let d = vec![
+            ParamDecl::string("robot_name", "").format(StringFormat::NameOrEmpty),
+            ParamDecl::string("objects_topic", "objects/estimated").format(StringFormat::Topic),
+            ParamDecl::string("constraints_dir", "").format(StringFormat::ExistingDirOrEmpty),
+            ParamDecl::string("task", "square").one_of(&["square", "coffee"]),
+        ];
+        let ok = Params::resolve(
+            d.clone(),
+            &[
+                inline("robot_name", "robot_0"),
+                inline("objects_topic", "/robot_0/objects/estimated"),
+                inline("constraints_dir", tmp.to_str().unwrap()),
+            ],
+            "/n",
+        );
+        assert!(ok.is_ok(), "{ok:?}");
+        assert!(
+            Params::resolve(d.clone(), &[], "/n").is_ok(),
+            "the defaults"
+        );
+        for (name, value, want) in [
+            ("robot_name", "'robot 0'", "' '"),
+            ("robot_name", "0robot", "digit"),
+            ("objects_topic", "'bad topic!'", "' '"),
+            ("objects_topic", "a//b", "empty token"),
+            ("constraints_dir", "/nonexistent", "No such file"),
+            ("task", "nosuch", "one of square, coffee"),
+        ] {
+            let e = Params::resolve(d.clone(), &[inline(name, value)], "/n")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("parameter `{name}`")), "{e}");
+            assert!(e.contains(want), "{e}");
+        }
+        let e = Params::resolve(d, &[inline("robot_name", "'a b'")], "/n").unwrap_err();
+        assert!(e.to_string().contains("expected \"\" or a name"), "{e}");
+        assert!(ParamDecl::integer("x", 1)
+            .format(StringFormat::Name)
+            .check()
+            .is_err());
     }
 
     #[test]

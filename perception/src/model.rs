@@ -510,6 +510,13 @@ pub fn load_models_json(path: &Path) -> Result<Vec<ObjectModel>, PerceptionError
     }
     let entries: BTreeMap<String, ModelEntry> =
         serde_json::from_value(value).map_err(|e| json_err(path, e.to_string()))?;
+    if entries.is_empty() {
+        // Nothing to match clusters against: every estimate would be empty, silently.
+        return Err(json_err(
+            path,
+            "no models: the file must map at least one model id to a model",
+        ));
+    }
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut out = Vec::with_capacity(entries.len());
     for (id, e) in entries {
@@ -790,6 +797,12 @@ mod tests {
             load_models_json(&dir.join("bad.json")),
             Err(PerceptionError::Json { .. })
         ));
+        // No model at all (issue 15: `{}` gave an empty pipeline and exit 0).
+        for empty in ["{}", r#"{"models": {}}"#] {
+            std::fs::write(dir.join("empty.json"), empty).unwrap();
+            let e = load_models_json(&dir.join("empty.json")).unwrap_err();
+            assert!(e.to_string().contains("no models"), "{e}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

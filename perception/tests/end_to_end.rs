@@ -162,6 +162,38 @@ fn missing_occluded_and_unmatched_are_reported() {
     }
 }
 
+/// Issue 15: `{}` models, or a scene naming a model the file lacks, exit non-zero with the
+/// reason (they used to exit 0 with nothing detected).
+#[test]
+fn bench_cli_refuses_empty_models_and_unknown_model_ids() {
+    let dir = std::env::temp_dir().join(format!("perc-bench-bad-{}", std::process::id()));
+    let s = generate(Task::StackThree, 1, 640, 480);
+    let scene = s.write(&dir, &DepthNoise::default()).unwrap();
+    std::fs::write(dir.join("empty.json"), "{}").unwrap();
+    let others: Vec<_> = s
+        .models
+        .iter()
+        .filter(|m| m.id != "cube_a")
+        .cloned()
+        .collect();
+    let partial = perception::model::save_models_json(&others, &dir, "partial.json").unwrap();
+    for (models, want) in [
+        (dir.join("empty.json"), "no models".to_owned()),
+        (partial, "\"cube_a\" is not in".to_owned()),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_perception_bench"))
+            .args(["--repeat", "1", "--models"])
+            .arg(&models)
+            .arg(&scene)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{} accepted", models.display());
+        assert!(stderr.contains(&want), "{stderr}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn bench_cli_prints_scene_lines_and_a_summary_last() {
     let dir = std::env::temp_dir().join(format!("perc-bench-{}", std::process::id()));

@@ -346,6 +346,20 @@ fn invalid_requests_say_what_is_wrong() {
         err("square", &o),
         RequestError::OutOfLimits { .. }
     ));
+    // Issue 15: an object at x = 1e300 spent the whole budget and answered "retry with a
+    // larger budget"; it is refused at once.
+    for x in [1e300, -11.0] {
+        let mut o = good.clone();
+        o.objects
+            .get_mut("square_nut")
+            .expect("square has a nut")
+            .translation
+            .vector
+            .x = x;
+        let e = err("square", &o);
+        assert!(matches!(e, RequestError::OutOfLimits { .. }), "{e}");
+        assert!(e.to_string().contains("square_nut"), "{e}");
+    }
     let mut o = good.clone();
     o.objects.insert("ghost".into(), Pose::identity());
     assert!(err("square", &o)

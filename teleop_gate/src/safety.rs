@@ -214,11 +214,34 @@ impl SafetyFilter {
     }
 }
 
+/// Scales `v` to at most `max_norm`, keeping its direction. The norm is computed on `v`
+/// scaled by its largest component first, so 1e300 (whose square overflows) is limited like 1
+/// and subnormals (whose squares underflow) are left as they are. Infinite components give
+/// the direction of the infinities (`[inf, 5, 0]` → `[max, 0, 0]`); a NaN anywhere gives the
+/// zero vector (no direction to keep).
 fn scale_to_norm(v: &mut [f64; 3], max_norm: f64) {
-    let norm = v.iter().map(|c| c * c).sum::<f64>().sqrt();
-    if norm > max_norm {
-        let k = max_norm / norm;
-        v.iter_mut().for_each(|c| *c *= k);
+    if v.iter().any(|c| c.is_nan()) {
+        *v = [0.0; 3];
+        return;
+    }
+    if v.iter().any(|c| c.is_infinite()) {
+        for c in v.iter_mut() {
+            *c = if c.is_infinite() { c.signum() } else { 0.0 };
+        }
+    }
+    let largest = v.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+    if largest == 0.0 {
+        return;
+    }
+    let unit: [f64; 3] = std::array::from_fn(|i| v[i] / largest);
+    // 1 ≤ rel ≤ √3; the true norm is largest · rel, which may itself overflow: compare
+    // without forming it.
+    let rel = unit.iter().map(|c| c * c).sum::<f64>().sqrt();
+    if largest > max_norm / rel {
+        let k = max_norm / rel;
+        for (c, u) in v.iter_mut().zip(unit) {
+            *c = u * k;
+        }
     }
 }
 
@@ -259,6 +282,83 @@ mod tests {
         assert!((n - 0.25).abs() < 1e-12);
         assert!((t.linear_m_per_s[0] / t.linear_m_per_s[1] - 0.75).abs() < 1e-12);
         assert!((t.angular_rad_per_s[2] - 1.0).abs() < 1e-12);
+    }
+
+    /// Issue 15: a 1e300 m/s twist made the norm infinite and forwarded 0 m/s. Every field at
+    /// every extreme value: the speeds stay within the limits, at the limit with the direction
+    /// kept for values above it, NaN gives zero, subnormals pass unchanged.
+    #[test]
+    fn extreme_values_of_every_field_keep_the_limit_and_the_direction() {
+        let f = filter();
+        let c = *f.config();
+        let extremes = [
+            1e300,
+            -1e300,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE / 4.0,
+            -5e-324,
+        ];
+        let norm = |v: &[f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        // The centre of the workspace box, so the box does not limit the linear part.
+        let centre: [f64; 3] =
+            std::array::from_fn(|i| 0.5 * (c.workspace.min_m[i] + c.workspace.max_m[i]));
+        for field in 0..6 {
+            for &x in &extremes {
+                for other in [0.0, 0.1, -3.0] {
+                    let mut parts = [other; 6];
+                    parts[field] = x;
+                    let tw = Twist::new(
+                        [parts[0], parts[1], parts[2]],
+                        [parts[3], parts[4], parts[5]],
+                    );
+                    let out = f.limit(&tw, centre);
+                    let (inp, lim, max) = if field < 3 {
+                        (
+                            tw.linear_m_per_s,
+                            out.linear_m_per_s,
+                            c.max_linear_speed_m_per_s,
+                        )
+                    } else {
+                        (
+                            tw.angular_rad_per_s,
+                            out.angular_rad_per_s,
+                            c.max_angular_speed_rad_per_s,
+                        )
+                    };
+                    let k = field % 3;
+                    let what = format!("field {field} = {x:e}, others {other}: {lim:?}");
+                    assert!(lim.iter().all(|v| v.is_finite()), "{what}");
+                    assert!(norm(&lim) <= max * (1.0 + 1e-12), "{what}");
+                    if x.is_nan() {
+                        assert_eq!(lim, [0.0; 3], "{what}");
+                    } else if x.abs() > 1.0 {
+                        // Above the limit: at the limit, pointing (for the huge component)
+                        // along it.
+                        assert!((norm(&lim) - max).abs() <= 1e-12 * max, "{what}");
+                        assert_eq!(lim[k].signum(), x.signum(), "{what}");
+                        assert!(lim[k].abs() >= 0.99 * max, "{what}");
+                    } else if other == 0.0 {
+                        // Subnormal, nothing else: unchanged.
+                        assert_eq!(lim, inp, "{what}");
+                    }
+                }
+            }
+        }
+        // The direction of two huge components is kept exactly.
+        let out = f.limit(&Twist::new([1e300, -1e300, 0.0], [0.0; 3]), centre);
+        let m = c.max_linear_speed_m_per_s / 2f64.sqrt();
+        assert!((out.linear_m_per_s[0] - m).abs() < 1e-15, "{out:?}");
+        assert!((out.linear_m_per_s[1] + m).abs() < 1e-15, "{out:?}");
+        // Through the filter (which drops non-finite input) 1e300 m/s is forwarded at the limit.
+        let mut f = filter();
+        let out = f
+            .filter_twist(&Twist::new([1e300, 0.0, 0.0], [0.0; 3]), 0.0, centre)
+            .unwrap();
+        assert!((out.linear_m_per_s[0] - c.max_linear_speed_m_per_s).abs() < 1e-15);
     }
 
     #[test]

@@ -1520,6 +1520,15 @@ pub const BUILTIN_TASK_FILES: [(&str, &str); 9] = [
     ),
 ];
 
+/// The names of the shipped tasks (each file's name without `.toml`, which is its task's
+/// `name`), in [`BUILTIN_TASK_FILES`] order: the valid values of every node's `task`.
+pub fn builtin_names() -> Vec<&'static str> {
+    BUILTIN_TASK_FILES
+        .iter()
+        .map(|(file, _)| file.trim_end_matches(".toml"))
+        .collect()
+}
+
 /// Loads a shipped task by its `name` (`None` if there is none; an error if a shipped file
 /// before it does not load, which the crate's tests rule out).
 pub fn builtin(name: &str) -> Option<Result<TaskDef, TaskError>> {

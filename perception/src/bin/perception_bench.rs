@@ -96,6 +96,24 @@ fn main() -> Result<()> {
     for path in &scenes {
         let (scene, cloud) =
             load_scene(path).with_context(|| format!("loading {}", path.display()))?;
+        // A scene object without its model would be scored as missed, silently.
+        if let Some(o) = scene
+            .objects
+            .iter()
+            .find(|o| !models.iter().any(|m| m.id == o.model_id))
+        {
+            bail!(
+                "{}: object model {:?} is not in {} (models: {})",
+                path.display(),
+                o.model_id,
+                models_path.display(),
+                models
+                    .iter()
+                    .map(|m| m.id.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         let (layout, data) = cloud.to_pointcloud2();
         let table = TablePrior {
             top_z_m: scene.table.top_z_world,

@@ -379,6 +379,12 @@ fn predicate_spelling(text: &str) -> BTreeMap<String, String> {
     out
 }
 
+/// Largest distance of an object (each coordinate) from the robot base a request may give,
+/// m: the Panda reaches 0.855 m, a scene's fixtures lie within a few metres. A pose beyond it
+/// (1e300 from a broken estimate) is INVALID_REQUEST at once instead of a search that spends
+/// the whole budget.
+pub const MAX_OBJECT_COORDINATE_M: f64 = 10.0;
+
 fn finite_pose(p: &Pose) -> bool {
     p.translation.vector.iter().all(|v| v.is_finite())
         && p.rotation.coords.iter().all(|v| v.is_finite())
@@ -498,6 +504,16 @@ impl TampPlanner {
                 return Err(RequestError::NonFinite {
                     what: format!("pose of {name:?}"),
                 });
+            }
+            for (axis, &v) in ["x", "y", "z"].iter().zip(pose.translation.vector.iter()) {
+                if v.abs() > MAX_OBJECT_COORDINATE_M {
+                    return Err(RequestError::OutOfLimits {
+                        what: format!("{axis} of {name:?} (m, robot base frame)"),
+                        value: v,
+                        lower: -MAX_OBJECT_COORDINATE_M,
+                        upper: MAX_OBJECT_COORDINATE_M,
+                    });
+                }
             }
         }
         let held = match &obs.held {

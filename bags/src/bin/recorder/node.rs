@@ -24,8 +24,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bags::dds::{self, RawSample};
 use bags::recorder::{
-    recorded_topics, unfinished_bags, EpisodeRecorder, QosClass, RecorderEvent, ResolvedTopic,
-    TopicSelection, EPISODE_TOPIC,
+    check_out_dir, recorded_topics, unfinished_bags, EpisodeRecorder, QosClass, RecorderEvent,
+    ResolvedTopic, TopicSelection, EPISODE_TOPIC,
 };
 use bags::writer::now_ns;
 use bags::EncoderOptions;
@@ -33,7 +33,7 @@ use futures::stream::{self, Stream, StreamExt};
 use hitl_ros::config::NodeSpec;
 use hitl_ros::isolation::Isolation;
 use hitl_ros::node::create_node;
-use hitl_ros::params::ParamDecl;
+use hitl_ros::params::{ParamDecl, StringFormat};
 use hitl_ros::qos;
 use ros2_client::dds::rustdds::dds::ReadError;
 use ros2_client::dds::rustdds::no_key::DeserializedCacheChange;
@@ -48,6 +48,7 @@ fn spec() -> NodeSpec {
         ParamDecl::string("out_dir", "bags_out")
             .describe("root of the bags: <out_dir>/<task>/<robot>/<episode id>/"),
         ParamDecl::string("robot_name", "")
+            .format(StringFormat::NameOrEmpty)
             .describe("robot name in the bag path (default: the namespace without its leading slash)"),
         ParamDecl::bool("record_images", true)
             .describe("record camera/front/image_raw and camera/wrist/image_raw"),
@@ -203,6 +204,12 @@ fn run() -> Result<ExitCode> {
     };
     let p = config.params().clone();
     let out_dir = PathBuf::from(p.str("out_dir")?);
+    check_out_dir(&out_dir).with_context(|| {
+        format!(
+            "parameter `out_dir`: cannot write bags under {}",
+            out_dir.display()
+        )
+    })?;
     let robot = match p.str("robot_name")? {
         "" => config.namespace().trim_start_matches('/').to_owned(),
         name => name.to_owned(),

@@ -50,7 +50,7 @@ fn spec() -> NodeSpec {
     )
     .usage("perception [--ros-args ...]")
     .params([
-        ParamDecl::string("task", "square").describe(
+        ParamDecl::string("task", "square").one_of(&hitl_core::task::builtin_names()).describe(
             "task whose objects to estimate (a task file shipped with hitl_core); can be set while running",
         ),
         ParamDecl::double_array("camera_position_world_m", &SIM_FRONT_CAMERA_WORLD_M)

@@ -27,7 +27,7 @@ use hitl_ros::config::NodeSpec;
 use hitl_ros::convert::{object_poses_from_msg, pose_from_msg, twist_to_msg, TwistCmd};
 use hitl_ros::isolation::Isolation;
 use hitl_ros::node::{create_node, RosNode};
-use hitl_ros::params::{ParamDecl, Params};
+use hitl_ros::params::{ParamDecl, Params, StringFormat};
 use hitl_ros::qos;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
     builtin_interfaces::msg::Time, geometry_msgs::msg as geometry_msgs,
@@ -231,6 +231,7 @@ fn spec() -> NodeSpec {
         ParamDecl::string("base_frame_id", "panda_link0")
             .describe("frame_id of the twists (the robot base frame)"),
         ParamDecl::string("objects_topic", "objects/operator_view")
+            .format(StringFormat::Topic)
             .read_only()
             .describe("the robots' object-pose topic the human looks at (under /<robot>/): the sim's true poses; objects/ground_truth gives it the planner's noisy view"),
         ParamDecl::double("poll_period_s", 0.001)

@@ -46,6 +46,7 @@ fn spec() -> NodeSpec {
     .usage("sim_robot [--ros-args ...]")
     .params([
         ParamDecl::string("task", "square")
+            .one_of(&hitl_core::task::builtin_names())
             .describe("task of the first episode (a task file shipped with hitl_core)"),
         ParamDecl::integer("seed", 0)
             .range_i64(0, i64::from(u32::MAX))

@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use hitl_ros::config::NodeSpec;
 use hitl_ros::isolation::Isolation;
 use hitl_ros::node::create_node;
-use hitl_ros::params::ParamDecl;
+use hitl_ros::params::{ParamDecl, StringFormat};
 use hitl_ros::qos;
 use hitl_tamp_msgs::srv::{self, PlanTampRequest, PlanTampResponse};
 use hitl_tamp_msgs::RosService;
@@ -41,6 +41,7 @@ fn spec() -> NodeSpec {
             .read_only()
             .describe("planning threads: requests planned side by side"),
         ParamDecl::string("constraints_dir", "")
+            .format(StringFormat::ExistingDirOrEmpty)
             .read_only()
             .describe("directory of learned constraints files <task>.json (decision 0006); empty or a missing file: the documented defaults"),
         ParamDecl::double("default_time_budget_s", 2.0)

@@ -35,7 +35,7 @@ use hitl_ros::config::{NodeConfig, NodeSpec};
 use hitl_ros::convert::{joint_positions_from_msg, pose_from_msg};
 use hitl_ros::isolation::Isolation;
 use hitl_ros::node::{create_node, RosNode};
-use hitl_ros::params::{ParamDecl, Params};
+use hitl_ros::params::{ParamDecl, Params, StringFormat};
 use hitl_ros::qos;
 use hitl_tamp_msgs::action::{RunEpisode, RunEpisodeFeedback, RunEpisodeGoal, RunEpisodeResult};
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::{
@@ -76,6 +76,7 @@ fn spec() -> NodeSpec {
     .usage("teleop_gate [--ros-args -r __ns:=/robot_0 ...]")
     .params([
         ParamDecl::string("robot_name", "")
+            .format(StringFormat::NameOrEmpty)
             .describe("robot name in /fleet/* (\"\": the namespace without its leading slash)"),
         ParamDecl::string("operator", "scripted")
             .describe("who performs the human actions, written into EpisodeEvent.operator"),
@@ -1340,7 +1341,8 @@ impl Gate {
     fn finish(&mut self, report: EpisodeReport, phase: Phase) {
         let Some(run) = self.run.take() else { return };
         let outcome = conv::outcome_code(report.outcome, phase);
-        if matches!(run.stage, Stage::Active { .. }) {
+        let started = matches!(run.stage, Stage::Active { .. });
+        if started {
             let event = msg::EpisodeEvent {
                 header: self.header(""),
                 event: msg::EpisodeEvent::END,
@@ -1357,7 +1359,9 @@ impl Gate {
                 log::warn!("episode END: {e:?}");
             }
         }
-        let bag_path = if run.goal.record {
+        // Only an episode that started (published START) has a bag (issue 15: the harness
+        // checks every bag a result names).
+        let bag_path = if run.goal.record && started {
             conv::bag_path(&self.bag_root, &run.goal.task, &self.robot, run.sequence)
         } else {
             String::new()
