@@ -150,6 +150,22 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
 }
 
 /// The node (feature `node`): replaced by `mod node;` when the node is built in.
+#[cfg(feature = "node")]
+mod node;
+
+/// The ROS 2 node (`ros2 run policy_runner policy_runner --ros-args ...`); it reads the
+/// command line itself.
+#[cfg(feature = "node")]
+fn run_node(_args: Vec<String>) -> ! {
+    let code = node::main();
+    std::process::exit(if code == std::process::ExitCode::SUCCESS {
+        0
+    } else {
+        1
+    })
+}
+
+#[cfg(not(feature = "node"))]
 fn run_node(_args: Vec<String>) -> ! {
     eprintln!("policy_runner was built without its node (feature `node`)");
     std::process::exit(2)
