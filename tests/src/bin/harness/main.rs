@@ -62,6 +62,10 @@ const EXIT_INTERRUPTED: u8 = 130;
 const MAX_RESTARTS: u32 = 5;
 /// How long a sent goal may wait for the gate's answer.
 const GOAL_ANSWER_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long after an episode's result its recorder may take to close the bag.
+const BAG_CLOSE_TIMEOUT: Duration = Duration::from_secs(15);
+/// How long a goal waits for its robot's (restarted) recorder to be up before it is not sent.
+const RECORDER_READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// Grace period of each shutdown step (SIGINT, SIGTERM).
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
 
@@ -74,7 +78,9 @@ fn package_of(role: &str) -> (&'static str, &'static str) {
         "perception" => ("perception", "perception"),
         "teleop_gate" => ("teleop_gate", "teleop_gate"),
         "recorder" => ("bags", "recorder"),
+        "hitl_bags" => ("bags", "hitl_bags"),
         "scripted_operator" => ("sim_robot", "scripted_operator"),
+        "policy_runner" => ("policy_runner", "policy_runner"),
         other => unreachable!("no role {other}"),
     }
 }
@@ -110,6 +116,12 @@ struct State {
     retired: Vec<bool>,
     /// Per robot: how often its gate died (a goal in flight when it changes is abandoned).
     gate_deaths: Vec<u32>,
+    /// Per robot, with `--record`: how often its recorder died (a goal in flight when it
+    /// changes is cancelled and counted RECORDING_FAILED: decision 0010).
+    recorder_deaths: Vec<u32>,
+    /// Per robot, with `--record`: its recorder process runs and has opened its readers
+    /// (`… up:` in its log); no goal is sent while it is not.
+    recorder_ready: Vec<bool>,
     records: Vec<EpisodeRecord>,
     /// Goals in flight, for the progress line.
     in_flight: usize,
@@ -118,6 +130,17 @@ struct State {
     first_goal: Option<(Instant, f64)>,
     last_result: Option<Instant>,
     notes: Vec<String>,
+}
+
+impl State {
+    /// Episodes that ended with an outcome of the gate other than a TAMP failure or a loss to
+    /// the system: the rollouts the paper's policy success rate counts.
+    fn valid_episodes(&self) -> usize {
+        self.records
+            .iter()
+            .filter(|r| r.outcome.is_valid_rollout())
+            .count()
+    }
 }
 
 fn ty(package: &str, name: &str) -> MessageTypeName {
@@ -205,6 +228,23 @@ fn node_commands(o: &Options, binaries: &Binaries, out: &Path, record: bool) -> 
                 format!("noise_level:={}", o.noise_level),
             ],
         );
+        if let (true, Some(ckpt)) = (o.starts("policy_runner"), &o.policy) {
+            // Its sampling seed differs per robot, as the simulators' seeds do.
+            add(
+                "policy_runner",
+                Some(i),
+                vec![
+                    s("-r"),
+                    ns.clone(),
+                    s("-p"),
+                    format!("checkpoint:={}", absolute(ckpt).display()),
+                    s("-p"),
+                    format!("task:={}", o.task),
+                    s("-p"),
+                    format!("seed:={}", u64::from(o.seed) + u64::from(i)),
+                ],
+            );
+        }
         if record {
             add(
                 "recorder",
@@ -226,6 +266,12 @@ fn node_commands(o: &Options, binaries: &Binaries, out: &Path, record: bool) -> 
     list
 }
 
+/// `path` made absolute against the working directory (nodes get paths that do not depend on
+/// where they run).
+fn absolute(path: &Path) -> PathBuf {
+    std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf())
+}
+
 /// What the startup wait watches.
 struct Probes {
     status: Subscription<msg::FleetStatus>,
@@ -233,7 +279,11 @@ struct Probes {
     joint_states: Vec<Subscription<JointState>>,
     estimated: Vec<Subscription<msg::ObjectStateArray>>,
     operator: Subscription<TwistStamped>,
+    policy: Vec<Subscription<TwistStamped>>,
     planner: Client<srv::PlanTampRequest, srv::PlanTampResponse>,
+    /// Per recorded robot: a writer on its `episode` topic (never written), matched once the
+    /// recorder's episode reader exists.
+    episode: Vec<(u32, ros2_client::Publisher<msg::EpisodeEvent>)>,
 }
 
 fn action_ready(client: &EpisodeClient, node: &RosNode) -> bool {
@@ -265,6 +315,12 @@ fn wait_until_up(
     interrupted: &AtomicBool,
 ) -> Result<(), String> {
     let sensor = qos::sensor();
+    let recorded: Vec<u32> = sup
+        .nodes
+        .iter()
+        .filter(|n| n.command.role == "recorder")
+        .filter_map(|n| n.command.robot)
+        .collect();
     let probes = (|| -> Result<Probes> {
         Ok(Probes {
             status: node.create_subscription(
@@ -301,11 +357,32 @@ fn wait_until_up(
                 ty("geometry_msgs", "TwistStamped"),
                 &qos::command(),
             )?,
+            policy: (0..o.robots)
+                .filter(|_| o.starts("policy_runner"))
+                .map(|i| {
+                    node.create_subscription(
+                        &format!("/robot_{i}/policy/delta_twist_cmds"),
+                        ty("geometry_msgs", "TwistStamped"),
+                        &qos::command(),
+                    )
+                })
+                .collect::<Result<_, _>>()?,
             planner: node.create_client(
                 "/plan_tamp",
                 &srv::PlanTamp::service_type_name(),
                 &qos::service(),
             )?,
+            episode: recorded
+                .iter()
+                .map(|&i| {
+                    node.create_publisher(
+                        &format!("/robot_{i}/episode"),
+                        msg::EpisodeEvent::message_type_name(),
+                        &qos::event(),
+                    )
+                    .map(|p| (i, p))
+                })
+                .collect::<Result<_, _>>()?,
         })
     })()
     .map_err(|e| format!("cannot open the startup probes: {e:#}"))?;
@@ -333,7 +410,16 @@ fn wait_until_up(
             "teleop_gate",
             format!("robot_{i}/teleop_gate: /fleet/heartbeat"),
         );
+        want(
+            "policy_runner",
+            format!("robot_{i}/policy_runner: policy/delta_twist_cmds"),
+        );
         want("teleop_gate", format!("robot_{i}/teleop_gate: run_episode"));
+    }
+    // Issue 15: a recorder is up once its `episode` reader is matched (it then receives every
+    // START and END, transient-local, from the gate).
+    for &i in &recorded {
+        pending.insert(format!("robot_{i}/recorder: episode subscription"), ());
     }
     let total = pending.len();
     let t0 = Instant::now();
@@ -379,6 +465,16 @@ fn wait_until_up(
         }
         if probes.operator.get_publisher_count(n) > 0 {
             seen.push("scripted_operator: /operator/delta_twist_cmds".to_owned());
+        }
+        for (i, p) in probes.policy.iter().enumerate() {
+            if p.get_publisher_count(n) > 0 {
+                seen.push(format!("robot_{i}/policy_runner: policy/delta_twist_cmds"));
+            }
+        }
+        for (i, w) in &probes.episode {
+            if w.get_subscription_count(n) > 0 {
+                seen.push(format!("robot_{i}/recorder: episode subscription"));
+            }
         }
         if probes.planner.wait_for_service(n).now_or_never().is_some() {
             seen.push("tamp_planner: /plan_tamp".to_owned());
@@ -440,6 +536,10 @@ fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
         if let (Some(i), "teleop_gate") = (robot, role) {
             st.gate_deaths[i as usize] += 1;
         }
+        if let (Some(i), "recorder") = (robot, role) {
+            st.recorder_deaths[i as usize] += 1;
+            st.recorder_ready[i as usize] = false;
+        }
         if o.respawn && restarts < MAX_RESTARTS {
             st.notes.push(format!("{report}; restarted (--respawn)"));
             if o.respawn_delay_s > 0.0 {
@@ -455,9 +555,13 @@ fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
             continue;
         }
         match (robot, role) {
-            (Some(_), "recorder") => st.notes.push(format!(
-                "{report}; its robot's episodes are no longer recorded"
-            )),
+            (Some(i), "recorder") => {
+                // Its demos could not be recorded (decision 0010): no more goals.
+                st.retired[i as usize] = true;
+                st.notes.push(format!(
+                    "{report}; robot_{i} gets no more goals (its episodes cannot be recorded)"
+                ));
+            }
             (Some(i), _) => {
                 st.retired[i as usize] = true;
                 st.notes
@@ -471,6 +575,131 @@ fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
             }
         }
     }
+}
+
+/// Marks a (re)started recorder ready once its log says it is up (one `… up: robot` line per
+/// start).
+fn watch_recorders(sup: &Supervisor, state: &RefCell<State>) {
+    for n in &sup.nodes {
+        let (Some(i), "recorder") = (n.command.robot, n.command.role) else {
+            continue;
+        };
+        if state.borrow().recorder_ready[i as usize] {
+            continue;
+        }
+        let ups = std::fs::read_to_string(&n.log)
+            .map(|t| t.matches(" up: robot").count())
+            .unwrap_or(0);
+        if ups > n.restarts as usize {
+            state.borrow_mut().recorder_ready[i as usize] = true;
+        }
+    }
+}
+
+/// The newest of `base` and the `base-N` directories a recorder makes when `base` exists.
+fn newest_bag_dir(base: &Path) -> Option<PathBuf> {
+    let name = base.file_name()?.to_string_lossy().into_owned();
+    let parent = base.parent()?;
+    std::fs::read_dir(parent)
+        .ok()?
+        .flatten()
+        .filter(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n == name
+                || n.strip_prefix(&format!("{name}-"))
+                    .is_some_and(|k| k.parse::<u32>().is_ok())
+        })
+        .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
+        .max()
+        .map(|(_, p)| p)
+}
+
+/// Issue 15: waits for the recorder to close the episode's bag, then verifies it with
+/// `hitl_bags info --verify --json` (chunk CRCs, channels, counts against metadata.yaml) and
+/// checks that it is this episode's (seed), holds its START and END (`episode` topic) and
+/// the gate's outcome, and was not repaired. `Err` says why the demo is not there.
+async fn verify_recording(
+    hitl_bags: &Path,
+    res: &RunEpisodeResult,
+    seed: u32,
+) -> Result<(), String> {
+    let base = PathBuf::from(&res.bag_path);
+    let t0 = Instant::now();
+    let dir = loop {
+        let newest = newest_bag_dir(&base);
+        if let Some(d) = newest
+            .as_ref()
+            .filter(|d| d.join("metadata.yaml").is_file())
+        {
+            break d.clone();
+        }
+        if t0.elapsed() > BAG_CLOSE_TIMEOUT {
+            return Err(match newest {
+                None => format!("no bag at {}", base.display()),
+                Some(d) => format!(
+                    "bag {} unfinished: no metadata.yaml {} s after the episode ended (its \
+                     recorder died or is stuck)",
+                    d.display(),
+                    BAG_CLOSE_TIMEOUT.as_secs()
+                ),
+            });
+        }
+        smol::Timer::after(Duration::from_millis(100)).await;
+    };
+    let out = smol::process::Command::new(hitl_bags)
+        .args(["info", "--verify", "--json"])
+        .arg(&dir)
+        .output()
+        .await
+        .map_err(|e| format!("cannot run {}: {e}", hitl_bags.display()))?;
+    if !out.status.success() {
+        return Err(format!(
+            "bag {} fails verification: {}",
+            dir.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+    }
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| format!("hitl_bags info gave no JSON: {e}"))?;
+    let info = &info[0];
+    let custom = &info["custom_data"];
+    let text = |k: &str| custom[k].as_str().unwrap_or("").to_owned();
+    if !text("repaired").is_empty() {
+        return Err(format!(
+            "bag {} was repaired ({}): incomplete",
+            dir.display(),
+            text("repair_note")
+        ));
+    }
+    if text("seed") != seed.to_string() {
+        return Err(format!(
+            "bag {} is of another episode (seed {:?}, this one {seed})",
+            dir.display(),
+            text("seed")
+        ));
+    }
+    let gate = Outcome::Gate(res.outcome).name();
+    if text("outcome") != gate {
+        return Err(format!(
+            "bag {} records outcome {:?}, the gate reported {gate}",
+            dir.display(),
+            text("outcome")
+        ));
+    }
+    let events = info["topics"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|t| t["name"].as_str().is_some_and(|n| n.ends_with("/episode")))
+        .and_then(|t| t["message_count"].as_u64())
+        .unwrap_or(0);
+    if events != 2 {
+        return Err(format!(
+            "bag {} holds {events} episode events, not its START and END",
+            dir.display()
+        ));
+    }
+    Ok(())
 }
 
 fn progress_line(o: &Options, state: &State, t0: Instant) -> String {
@@ -526,7 +755,23 @@ async fn robot_episodes(
     };
     let mut rejected_in_a_row = 0;
     let mut k = 0;
-    while k < o.episodes {
+    let hitl_bags = match &o.binaries {
+        Some(b) => executable(b, "hitl_bags"),
+        None => default_binaries().map_or_else(
+            |_| PathBuf::from("hitl_bags"),
+            |b| executable(&b, "hitl_bags"),
+        ),
+    };
+    // `--until-valid N`: goals go out while the valid episodes so far plus those in flight are
+    // short of N (so the run ends with N, not more), at most 2 N per robot.
+    let more = |k: u32| match o.until_valid {
+        None => k < o.episodes,
+        Some(n) => {
+            let st = state.borrow();
+            k < n.saturating_mul(2) && st.valid_episodes() + st.in_flight < n as usize
+        }
+    };
+    while more(k) {
         if stopped() {
             return;
         }
@@ -537,6 +782,26 @@ async fn robot_episodes(
             }
             smol::Timer::after(Duration::from_millis(100)).await;
         }
+        if record {
+            // Issue 15: no goal while the robot's recorder is not up (a restarted one: until
+            // its log says so).
+            let wait = Instant::now();
+            while !state.borrow().recorder_ready[i as usize] {
+                if stopped() {
+                    return;
+                }
+                if wait.elapsed() > RECORDER_READY_TIMEOUT {
+                    let mut st = state.borrow_mut();
+                    st.retired[i as usize] = true;
+                    st.notes.push(format!(
+                        "robot_{i}'s recorder not up {} s after a restart; it gets no more goals",
+                        RECORDER_READY_TIMEOUT.as_secs()
+                    ));
+                    return;
+                }
+                smol::Timer::after(Duration::from_millis(100)).await;
+            }
+        }
         let seed = o.seed.wrapping_add(i.wrapping_mul(10_000)).wrapping_add(k);
         let goal = RunEpisodeGoal {
             task: o.task.clone(),
@@ -545,11 +810,13 @@ async fn robot_episodes(
                 Mode::Hitl => RunEpisodeGoal::HUMAN,
                 Mode::Conventional => RunEpisodeGoal::FULL_TELEOP,
                 Mode::Policy => RunEpisodeGoal::POLICY,
+                Mode::FullPolicy => RunEpisodeGoal::FULL_POLICY,
             },
             time_limit_s: o.time_limit_s,
             record,
         };
         let deaths = state.borrow().gate_deaths[i as usize];
+        let recorder_deaths = state.borrow().recorder_deaths[i as usize];
         let sent = Instant::now();
         {
             let mut st = state.borrow_mut();
@@ -624,6 +891,22 @@ async fn robot_episodes(
             futures::select! {
                 r = result => {
                     match r {
+                        Ok((_, res)) if record && !res.bag_path.is_empty() => {
+                            let outcome = match verify_recording(&hitl_bags, &res, seed).await {
+                                Ok(()) => Outcome::Gate(res.outcome),
+                                Err(why) => {
+                                    let why = format!(
+                                        "gate outcome {}, but the recording failed: {why}",
+                                        Outcome::Gate(res.outcome).name()
+                                    );
+                                    state.borrow_mut().notes.push(format!(
+                                        "robot_{i} episode {k} (seed {seed}): {why}"
+                                    ));
+                                    Outcome::RecordingFailed(why)
+                                }
+                            };
+                            finish(outcome, res);
+                        }
                         Ok((_, res)) => finish(Outcome::Gate(res.outcome), res),
                         Err(e) => finish(
                             Outcome::Abandoned(format!("getting the result failed: {e:?}")),
@@ -633,10 +916,32 @@ async fn robot_episodes(
                     break;
                 }
                 _ = tick.next() => {
-                    let (stop, gate_died) = {
+                    let (stop, gate_died, recorder_died) = {
                         let st = state.borrow();
-                        (st.stop.is_some(), st.gate_deaths[i as usize] != deaths)
+                        (
+                            st.stop.is_some(),
+                            st.gate_deaths[i as usize] != deaths,
+                            record && st.recorder_deaths[i as usize] != recorder_deaths,
+                        )
                     };
+                    if recorder_died && !stop && !gate_died {
+                        // Decision 0010: the demo cannot be recorded any more; end the
+                        // episode at once (the gate stops the robot and frees the operator).
+                        let cancel = client.async_cancel_goal(goal_id, ros2_client::builtin_interfaces::Time::ZERO);
+                        futures::select! {
+                            _ = cancel.fuse() => {}
+                            _ = FutureExt::fuse(smol::Timer::after(Duration::from_secs(2))) => {}
+                        }
+                        let why = "its recorder died during the episode; the goal was cancelled \
+                                   (decision 0010)"
+                            .to_owned();
+                        state
+                            .borrow_mut()
+                            .notes
+                            .push(format!("robot_{i} episode {k} (seed {seed}): {why}"));
+                        finish(Outcome::RecordingFailed(why), RunEpisodeResult::default());
+                        break;
+                    }
                     if stop {
                         // Cancel so the gate stops the robot and releases the operator.
                         let cancel = client.async_cancel_goal(goal_id, ros2_client::builtin_interfaces::Time::ZERO);
@@ -701,6 +1006,13 @@ fn run() -> Result<ExitCode> {
     let mut notes = Vec::new();
     let recorder_exists = executable(&binaries, "recorder").is_file();
     let record = o.record && recorder_exists && o.starts("recorder");
+    if record && !executable(&binaries, "hitl_bags").is_file() {
+        eprintln!(
+            "harness: --record needs {} to verify each episode's bag; build it (`cargo build -p bags`)",
+            executable(&binaries, "hitl_bags").display()
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     if o.record && !recorder_exists {
         notes.push(format!(
             "--record: no recorder at {} (bags has no recorder binary built); not recording",
@@ -720,6 +1032,13 @@ fn run() -> Result<ExitCode> {
              `cargo build -p tamp_planner -p fleet_queue -p sim_robot -p teleop_gate -p bags -p tests`, \
              or point --bin-dir / --install at a build",
             missing.join(", ")
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    if let Some(ckpt) = o.policy.as_ref().filter(|p| !p.is_file()) {
+        eprintln!(
+            "harness: --policy {}: no such checkpoint (train one with `policy_runner train`)",
+            ckpt.display()
         );
         return Ok(ExitCode::from(EXIT_USAGE));
     }
@@ -800,6 +1119,8 @@ fn run() -> Result<ExitCode> {
         stop: None,
         retired: vec![false; o.robots as usize],
         gate_deaths: vec![0; o.robots as usize],
+        recorder_deaths: vec![0; o.robots as usize],
+        recorder_ready: vec![true; o.robots as usize],
         records: Vec::new(),
         in_flight: 0,
         status: None,
@@ -833,6 +1154,7 @@ fn run() -> Result<ExitCode> {
                 state.borrow_mut().stop = Some(Stop::Interrupted);
             }
             supervise(&o, &mut sup.borrow_mut(), &state);
+            watch_recorders(&sup.borrow(), &state);
             while let Ok(Some((s, _))) = status_sub.take() {
                 let mut st = state.borrow_mut();
                 st.status = Some(s);

@@ -13,6 +13,8 @@ pub enum Mode {
     Conventional,
     /// A learned policy does the human actions (goal mode POLICY).
     Policy,
+    /// The ungated baseline: a learned policy does the whole task (goal mode FULL_POLICY).
+    FullPolicy,
 }
 
 impl Mode {
@@ -22,7 +24,13 @@ impl Mode {
             Mode::Hitl => "hitl",
             Mode::Conventional => "conventional",
             Mode::Policy => "policy",
+            Mode::FullPolicy => "full_policy",
         }
+    }
+
+    /// Whether a learned policy acts (a `policy_runner` per robot, no operator).
+    pub fn uses_policy(self) -> bool {
+        matches!(self, Mode::Policy | Mode::FullPolicy)
     }
 }
 
@@ -95,6 +103,13 @@ pub struct Options {
     pub observation: Observation,
     /// Reset pose-noise level of `objects/ground_truth` (0 none, 1 L1 5 mm / 5°, 2 L2).
     pub noise_level: u8,
+    /// `--mode policy`: the policy checkpoint (`.safetensors`) every robot's `policy_runner`
+    /// loads.
+    pub policy: Option<PathBuf>,
+    /// Run until this many episodes ended without a TAMP failure (the paper's evaluation:
+    /// rollouts repeated until N had no TAMP failure); `--episodes` is then ignored and each
+    /// robot runs at most `2 N` episodes.
+    pub until_valid: Option<u32>,
 }
 
 impl Default for Options {
@@ -119,18 +134,21 @@ impl Default for Options {
             node_args: Vec::new(),
             observation: Observation::GroundTruth,
             noise_level: 0,
+            policy: None,
+            until_valid: None,
         }
     }
 }
 
 /// The roles the harness starts, in start order.
-pub const ROLES: [&str; 7] = [
+pub const ROLES: [&str; 8] = [
     "tamp_planner",
     "fleet_queue",
     "sim_robot",
     "perception",
     "teleop_gate",
     "recorder",
+    "policy_runner",
     "scripted_operator",
 ];
 
@@ -174,7 +192,14 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
   --task NAME          task id (default square)
   --robots N           fleet size, 1..=64 (default 1)
   --episodes E         episodes per robot, 0..=100000 (default 1)
-  --mode M             hitl | conventional | policy (default hitl)
+  --mode M             hitl | conventional | policy | full_policy (default hitl);
+                       policy and full_policy start a policy_runner per robot (need
+                       --policy) and no operator; full_policy: the policy does the whole
+                       task without TAMP (the ungated baseline, goal mode FULL_POLICY)
+  --policy CKPT        the checkpoint (.safetensors, from `policy_runner train`) of
+                       --mode policy
+  --until-valid N      run until N episodes ended without a TAMP failure (the paper's
+                       rollout count; --episodes ignored, at most 2 N per robot)
   --operator KIND      scripted (default; the only one so far)
   --seed S             base seed: robot i, episode k runs seed S + 10000 i + k; the
                        simulator of robot i starts with seed S + i (default 0)
@@ -205,7 +230,9 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
 
 The last stdout line is one JSON object: task, mode, robots, episodes, successes,
 tamp_failures, human_failures, operator_busy_s, wall_s, operator_busy_fraction,
-demos_per_operator_min, mean_human_segment_steps, mean_episode_steps.
+demos_per_operator_min, mean_human_segment_steps, mean_episode_steps, valid_episodes
+(episodes without a TAMP failure or a loss to the system), policy_success_rate (successes /
+valid_episodes: the paper's policy metric).
 Exit status: 0 every episode ran (any outcome), 1 a node failed or episodes were lost,
 2 bad options or missing executables, 130 interrupted (Ctrl-C / SIGTERM).
 ";
@@ -280,7 +307,14 @@ where
                     "hitl" => Mode::Hitl,
                     "conventional" => Mode::Conventional,
                     "policy" => Mode::Policy,
-                    _ => return Err(bad(&name, &v, "one of hitl, conventional, policy")),
+                    "full_policy" => Mode::FullPolicy,
+                    _ => {
+                        return Err(bad(
+                            &name,
+                            &v,
+                            "one of hitl, conventional, policy, full_policy",
+                        ))
+                    }
                 };
             }
             "--operator" => {
@@ -342,6 +376,15 @@ where
                     return Err(bad(&name, &v, "must be 0, 1 or 2"));
                 }
             }
+            "--policy" => o.policy = Some(PathBuf::from(value(&name)?)),
+            "--until-valid" => {
+                let v = value(&name)?;
+                let n: u32 = parse_num(&name, &v)?;
+                if !(1..=100_000).contains(&n) {
+                    return Err(bad(&name, &v, "must be in 1..=100000"));
+                }
+                o.until_valid = Some(n);
+            }
             "--record" => o.record = true,
             "--respawn" => o.respawn = true,
             "--up" => o.up = true,
@@ -379,6 +422,22 @@ where
             _ => return Err(OptionsError::Unknown(arg)),
         }
     }
+    match (&o.policy, o.mode) {
+        (None, m) if m.uses_policy() && !o.up => {
+            return Err(OptionsError::MissingValue(format!(
+                "--mode {} needs --policy CKPT: --policy",
+                m.name()
+            )))
+        }
+        (Some(p), m) if !m.uses_policy() => {
+            return Err(bad(
+                "--policy",
+                &p.display().to_string(),
+                "only with --mode policy or full_policy",
+            ))
+        }
+        _ => {}
+    }
     Ok(Command::Run(Box::new(o)))
 }
 
@@ -387,6 +446,12 @@ impl Options {
     pub fn starts(&self, role: &str) -> bool {
         if role == "perception" && self.observation != Observation::Estimated {
             return false;
+        }
+        // A policy does the human actions: no operator; only then a policy runner.
+        match role {
+            "policy_runner" if !self.mode.uses_policy() => return false,
+            "scripted_operator" if self.mode.uses_policy() => return false,
+            _ => {}
         }
         self.only.is_empty() || self.only.iter().any(|r| r == role)
     }
@@ -477,7 +542,26 @@ mod tests {
         let err = |args: &[&str]| parse(args.iter().copied()).unwrap_err().to_string();
         assert!(err(&["--robots", "0"]).contains("1..=64"));
         assert!(err(&["--robots", "two"]).contains("invalid digit"));
-        assert!(err(&["--mode", "auto"]).contains("hitl, conventional, policy"));
+        assert!(err(&["--mode", "auto"]).contains("hitl, conventional, policy, full_policy"));
+        assert!(err(&["--mode", "full_policy"]).contains("--policy"));
+        assert!(err(&["--mode", "policy"]).contains("--policy"));
+        assert!(err(&["--policy", "a.safetensors"]).contains("only with --mode policy"));
+        assert!(
+            err(&["--mode", "policy", "--policy", "a", "--until-valid", "0"])
+                .contains("1..=100000")
+        );
+        let p = run(&[
+            "--mode",
+            "policy",
+            "--policy",
+            "a.safetensors",
+            "--until-valid",
+            "50",
+        ]);
+        assert_eq!(p.until_valid, Some(50));
+        assert!(p.starts("policy_runner") && !p.starts("scripted_operator"));
+        let h = run(&[]);
+        assert!(!h.starts("policy_runner") && h.starts("scripted_operator"));
         assert!(err(&["--operator", "phone"]).contains("only `scripted`"));
         assert!(err(&["--time-scale", "0"]).contains("(0, 1000]"));
         assert!(err(&["--time-scale", "NaN"]).contains("(0, 1000]"));

@@ -20,6 +20,10 @@ pub enum Outcome {
     Abandoned(String),
     /// Cancelled by the harness on Ctrl-C.
     Interrupted,
+    /// With `--record`: the episode ran, but its bag is missing, unfinished or incomplete, or
+    /// its recorder died during it (the text says which, and the gate's outcome). A lost demo
+    /// is a loss to the system.
+    RecordingFailed(String),
 }
 
 impl Outcome {
@@ -40,6 +44,7 @@ impl Outcome {
             Outcome::Rejected => "REJECTED".to_owned(),
             Outcome::Abandoned(_) => "ABANDONED".to_owned(),
             Outcome::Interrupted => "INTERRUPTED".to_owned(),
+            Outcome::RecordingFailed(_) => "RECORDING_FAILED".to_owned(),
         }
     }
 
@@ -55,6 +60,12 @@ impl Outcome {
         )
     }
 
+    /// A rollout the paper's policy success rate counts: the episode ran to an outcome that is
+    /// neither a TAMP failure nor a loss to the system (success, or the human/policy failed).
+    pub fn is_valid_rollout(&self) -> bool {
+        *self == Outcome::Gate(RunEpisodeResult::SUCCESS) || self.is_human_failure()
+    }
+
     /// Lost to the system itself (robot lost, gate gone, goal refused, no answer): what the
     /// issue's "zero episodes lost to the system" counts.
     pub fn is_system_failure(&self) -> bool {
@@ -66,6 +77,7 @@ impl Outcome {
                     | RunEpisodeResult::CANCELLED
             ) | Outcome::Rejected
                 | Outcome::Abandoned(_)
+                | Outcome::RecordingFailed(_)
         ) || matches!(self, Outcome::Gate(o) if *o > RunEpisodeResult::INVALID_GOAL)
     }
 }
@@ -96,7 +108,7 @@ impl EpisodeRecord {
             "episode": self.index,
             "seed": self.seed,
             "outcome": self.outcome.name(),
-            "message": match &self.outcome { Outcome::Abandoned(why) => why.clone(), _ => r.message.clone() },
+            "message": match &self.outcome { Outcome::Abandoned(why) | Outcome::RecordingFailed(why) => why.clone(), _ => r.message.clone() },
             "episode_id": r.episode_id,
             "wall_s": self.wall_s,
             "tamp_segments": r.tamp_segments,
@@ -125,6 +137,10 @@ pub struct Summary {
     pub human_failures: u64,
     /// Lost to the system (see [`Outcome::is_system_failure`]).
     pub system_failures: u64,
+    /// Episodes without a TAMP failure or a loss to the system ([`Outcome::is_valid_rollout`]).
+    pub valid_episodes: u64,
+    /// The paper's policy metric: `successes / valid_episodes` (0 when none).
+    pub policy_success_rate: f64,
     /// Operator busy time during the run window (s).
     pub operator_busy_s: f64,
     /// The run window: first goal sent → last result (s).
@@ -173,7 +189,7 @@ pub fn summarize(records: &[EpisodeRecord], operator_busy_s: f64, wall_s: f64) -
     };
     let with_human: Vec<&&EpisodeRecord> =
         ran.iter().filter(|r| r.result.human_segments > 0).collect();
-    let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    let ratio = ratio_or_zero;
     let per_min = if wall_s > 0.0 {
         successes as f64 / (wall_s / 60.0)
     } else {
@@ -185,6 +201,8 @@ pub fn summarize(records: &[EpisodeRecord], operator_busy_s: f64, wall_s: f64) -
         tamp_failures: count(&|o| *o == Outcome::Gate(RunEpisodeResult::TAMP_FAILURE)),
         human_failures: count(&Outcome::is_human_failure),
         system_failures: count(&Outcome::is_system_failure),
+        valid_episodes: count(&Outcome::is_valid_rollout),
+        policy_success_rate: ratio(successes, count(&Outcome::is_valid_rollout)),
         operator_busy_s,
         wall_s,
         operator_busy_fraction: if wall_s > 0.0 {
@@ -225,6 +243,8 @@ pub fn final_json(o: &Options, s: &Summary) -> Value {
         "demos_per_operator_min": s.demos_per_operator_min,
         "mean_human_segment_steps": s.mean_human_segment_steps,
         "mean_episode_steps": s.mean_episode_steps,
+        "valid_episodes": s.valid_episodes,
+        "policy_success_rate": s.policy_success_rate,
     })
 }
 
@@ -304,6 +324,14 @@ pub fn predict(o: &Options, s: &Summary) -> Option<Prediction> {
     })
 }
 
+fn ratio_or_zero(a: u64, b: u64) -> f64 {
+    if b == 0 {
+        0.0
+    } else {
+        a as f64 / b as f64
+    }
+}
+
 /// The readable summary.
 pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[String]) -> String {
     let mut t = String::new();
@@ -311,6 +339,7 @@ pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[Strin
         Mode::Hitl => "HITL-TAMP (goal mode HUMAN)",
         Mode::Conventional => "conventional teleoperation (goal mode FULL_TELEOP)",
         Mode::Policy => "policy (goal mode POLICY)",
+        Mode::FullPolicy => "ungated policy (goal mode FULL_POLICY)",
     };
     t.push_str(&format!(
         "== {} · {mode} · {} robot(s) · {} operator · time scale {} · objects/{} · noise level {} ==\n",
@@ -325,6 +354,15 @@ pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[Strin
         "episodes {}: {} succeeded, {} TAMP failures, {} human/policy failures, {} lost to the system\n",
         s.episodes, s.successes, s.tamp_failures, s.human_failures, s.system_failures
     ));
+    if o.mode.uses_policy() {
+        t.push_str(&format!(
+            "policy success rate {:.1}% ({} of {} episodes without a TAMP failure; raw {:.1}%)\n",
+            100.0 * s.policy_success_rate,
+            s.successes,
+            s.valid_episodes,
+            100.0 * ratio_or_zero(s.successes, s.episodes)
+        ));
+    }
     t.push_str(&format!(
         "wall {:.1} s; operator busy {:.1} s ({:.1}%); {:.2} demos per operator-minute\n",
         s.wall_s,
@@ -337,7 +375,7 @@ pub fn readable(o: &Options, s: &Summary, p: Option<&Prediction>, notes: &[Strin
         s.mean_human_segment_steps, s.mean_episode_steps
     ));
     match p {
-        Some(_) if o.mode == Mode::Conventional => t.push_str(
+        Some(_) if matches!(o.mode, Mode::Conventional | Mode::FullPolicy) => t.push_str(
             "model: conventional teleoperation has no TAMP segments to overlap; the fleet-size rule and the DES do not apply\n",
         ),
         Some(p) => {
@@ -390,6 +428,22 @@ mod tests {
         }
     }
 
+    /// Issue 15: a recorded episode whose bag is missing or incomplete is a loss to the
+    /// system, not a success, and episodes.jsonl says why.
+    #[test]
+    fn a_failed_recording_is_a_system_failure_not_a_success() {
+        let failed = Outcome::RecordingFailed("SUCCESS, but bag b: no metadata.yaml".into());
+        assert!(failed.is_system_failure() && !failed.is_human_failure());
+        assert_eq!(failed.name(), "RECORDING_FAILED");
+        let rec = record(0, failed, 4.0, 20.0);
+        assert_eq!(
+            rec.to_json()["message"],
+            "SUCCESS, but bag b: no metadata.yaml"
+        );
+        let s = summarize(&[rec], 1.0, 10.0);
+        assert_eq!((s.successes, s.system_failures), (0, 1));
+    }
+
     #[test]
     fn counts_rates_and_the_final_line() {
         let ok = Outcome::Gate(RunEpisodeResult::SUCCESS);
@@ -407,6 +461,9 @@ mod tests {
         assert_eq!(s.tamp_failures, 1);
         assert_eq!(s.human_failures, 1);
         assert_eq!(s.system_failures, 1);
+        // Success and the human's timeout are rollouts; the TAMP failure and the loss are not.
+        assert_eq!(s.valid_episodes, 3);
+        assert!((s.policy_success_rate - 2.0 / 3.0).abs() < 1e-12);
         assert!((s.operator_busy_fraction - 0.2).abs() < 1e-12);
         assert!((s.demos_per_operator_min - 2.0).abs() < 1e-12);
         assert!((s.mean_human_segment_steps - 80.0).abs() < 1e-12);
@@ -436,6 +493,8 @@ mod tests {
             "demos_per_operator_min",
             "mean_human_segment_steps",
             "mean_episode_steps",
+            "valid_episodes",
+            "policy_success_rate",
         ];
         expected.sort_unstable();
         let mut keys = keys;
