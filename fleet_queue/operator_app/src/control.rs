@@ -8,7 +8,12 @@
 //!   pressed again (the page forces it up as well);
 //! - one zero twist, once, on: `stop`, the watchdog (no fresh twist for `watchdog_timeout_s`
 //!   while moving), the controlling page's socket closing or being taken over, a grant change,
-//!   and shutdown. "Moving" means a twist was published since the last zero.
+//!   and shutdown. "Moving" means a twist was published since the last zero;
+//! - after a watchdog stop the link is suspect: twists are ignored until the page has answered a
+//!   ping sent after the stop. A link that comes back delivers the input it queued in a burst,
+//!   and the ping's answer queues behind it, so the whole burst is dropped, even its last
+//!   100 ms that the age filter would pass; a healthy link resumes within one ping period
+//!   (0.25 s), with no re-press.
 //!
 //! Input ages and rates are filtered before this, per connection ([`crate::session`]).
 
@@ -50,6 +55,13 @@ pub enum Input {
     Closed {
         /// The page.
         session: SessionId,
+    },
+    /// The page answered a ping that the node sent at `ping_sent_s` (node time).
+    LinkOk {
+        /// The page.
+        session: SessionId,
+        /// When the answered ping was sent.
+        ping_sent_s: f64,
     },
 }
 
@@ -94,6 +106,8 @@ pub struct Control {
     last_move_s: f64,
     last_done_s: f64,
     last_zero: Option<ZeroCause>,
+    /// Since when the link is suspect (a watchdog stop), until a later ping is answered.
+    suspect_since_s: Option<f64>,
 }
 
 impl Control {
@@ -110,7 +124,13 @@ impl Control {
             last_move_s: f64::NEG_INFINITY,
             last_done_s: f64::NEG_INFINITY,
             last_zero: None,
+            suspect_since_s: None,
         }
+    }
+
+    /// Whether twists wait for a ping answer after a watchdog stop.
+    pub fn link_suspect(&self) -> bool {
+        self.suspect_since_s.is_some()
     }
 
     /// The controlling page.
@@ -150,6 +170,7 @@ impl Control {
         self.controller = id;
         self.floor = 0;
         self.last_press = 0;
+        self.suspect_since_s = None;
         self.zero(ZeroCause::Closed)
     }
 
@@ -164,7 +185,7 @@ impl Control {
         self.zero(ZeroCause::GrantChange)
     }
 
-    fn from_controller(&self, session: SessionId) -> bool {
+    fn is_controller(&self, session: SessionId) -> bool {
         self.controller == Some(session)
     }
 
@@ -176,11 +197,11 @@ impl Control {
                 press,
                 twist,
             } => {
-                if !self.from_controller(session) {
+                if !self.is_controller(session) {
                     return None;
                 }
                 self.last_press = self.last_press.max(press);
-                if press <= self.floor || self.grant.is_none() {
+                if press <= self.floor || self.grant.is_none() || self.suspect_since_s.is_some() {
                     return None;
                 }
                 self.moving = true;
@@ -188,7 +209,7 @@ impl Control {
                 Some(Output::Twist(twist))
             }
             Input::Stop { session, press } => {
-                if !self.from_controller(session) {
+                if !self.is_controller(session) {
                     return None;
                 }
                 self.last_press = self.last_press.max(press);
@@ -196,13 +217,13 @@ impl Control {
                 self.zero(ZeroCause::Stop)
             }
             Input::Gripper { session, v } => {
-                if !self.from_controller(session) || self.grant.is_none() || !v.is_finite() {
+                if !self.is_controller(session) || self.grant.is_none() || !v.is_finite() {
                     return None;
                 }
                 Some(Output::Gripper(if v > 0.0 { 1.0 } else { -1.0 }))
             }
             Input::Done { session } => {
-                if !self.from_controller(session)
+                if !self.is_controller(session)
                     || self.grant.is_none()
                     || now_s - self.last_done_s < self.min_done_interval_s
                 {
@@ -212,10 +233,21 @@ impl Control {
                 Some(Output::Done)
             }
             Input::Closed { session } => {
-                if !self.from_controller(session) {
+                if !self.is_controller(session) {
                     return None;
                 }
                 self.set_controller(None)
+            }
+            Input::LinkOk {
+                session,
+                ping_sent_s,
+            } => {
+                if self.is_controller(session)
+                    && self.suspect_since_s.is_some_and(|t| ping_sent_s >= t)
+                {
+                    self.suspect_since_s = None;
+                }
+                None
             }
         }
     }
@@ -223,6 +255,7 @@ impl Control {
     /// The watchdog, called often (every few ms) with node time `now_s`.
     pub fn tick(&mut self, now_s: f64) -> Option<Output> {
         if self.moving && now_s - self.last_move_s > self.watchdog_timeout_s {
+            self.suspect_since_s = Some(now_s);
             return self.zero(ZeroCause::Watchdog);
         }
         None
@@ -300,7 +333,19 @@ mod tests {
         assert_eq!(c.tick(0.11), ZERO);
         assert_eq!(c.last_zero(), Some(ZeroCause::Watchdog));
         assert_eq!(c.tick(0.2), None);
-        assert_eq!(c.input(mv(1, 1), 0.3), Some(Output::Twist(X)));
+        // The link is suspect: the burst that arrives when it returns is dropped...
+        assert!(c.link_suspect());
+        assert_eq!(c.input(mv(1, 1), 1.5), None);
+        // ...until a ping sent after the stop is answered (an older one does not count).
+        let ok = |t| Input::LinkOk {
+            session: 1,
+            ping_sent_s: t,
+        };
+        assert_eq!(c.input(ok(0.05), 1.5), None);
+        assert_eq!(c.input(mv(1, 1), 1.5), None);
+        assert_eq!(c.input(ok(0.3), 1.51), None);
+        assert!(!c.link_suspect());
+        assert_eq!(c.input(mv(1, 1), 1.52), Some(Output::Twist(X)));
     }
 
     #[test]

@@ -39,8 +39,9 @@ impl Default for SessionConfig {
 pub enum Handled {
     /// An input for the state machine.
     Input(Input),
-    /// A pong (the clock offset was updated).
-    Clock,
+    /// A pong (the clock offset was updated); the state machine hears of it as
+    /// [`Input::LinkOk`].
+    Clock(Input),
     /// Dropped: not a page message, or too long.
     Malformed,
     /// Dropped: over the rate.
@@ -152,12 +153,17 @@ impl PageSession {
             PageMsg::Gripper { v } => Handled::Input(Input::Gripper { session, v }),
             PageMsg::Done => Handled::Input(Input::Done { session }),
             PageMsg::Pong { s, ms } => {
-                if let Some(pos) = self.pings.iter().position(|(seq, _)| *seq == s) {
-                    let (_, sent) = self.pings[pos];
-                    self.pings.drain(..=pos);
-                    self.clock.add(sent, now_s, ms);
-                }
-                Handled::Clock
+                let Some(pos) = self.pings.iter().position(|(seq, _)| *seq == s) else {
+                    self.drops.malformed += 1;
+                    return Handled::Malformed;
+                };
+                let (_, sent) = self.pings[pos];
+                self.pings.drain(..=pos);
+                self.clock.add(sent, now_s, ms);
+                Handled::Clock(Input::LinkOk {
+                    session,
+                    ping_sent_s: sent,
+                })
             }
         }
     }
@@ -183,7 +189,13 @@ mod tests {
             panic!()
         };
         let pong = format!(r#"{{"t":"pong","s":{seq},"ms":{}}}"#, pms(1.001));
-        assert_eq!(s.handle(1.002, &pong), Handled::Clock);
+        assert_eq!(
+            s.handle(1.002, &pong),
+            Handled::Clock(Input::LinkOk {
+                session: 7,
+                ping_sent_s: 1.0
+            })
+        );
         s
     }
 
@@ -239,7 +251,10 @@ mod tests {
         assert_eq!(s.drops().malformed, 1);
         // Pongs for unknown pings change nothing.
         let before = s.clock().offset();
-        s.handle(3.0, r#"{"t":"pong","s":999,"ms":0}"#);
+        assert_eq!(
+            s.handle(3.0, r#"{"t":"pong","s":999,"ms":0}"#),
+            Handled::Malformed
+        );
         assert_eq!(s.clock().offset(), before);
         assert_eq!(
             s.handle(3.0, r#"{"t":"stop","press":1}"#),

@@ -207,10 +207,19 @@ fn ty(package: &str, name: &str) -> MessageTypeName {
     MessageTypeName::new(package, name)
 }
 
+/// std_msgs/Empty as rmw puts it on the wire: one byte, `structure_needs_at_least_one_member`.
+/// ros2-interfaces-jazzy-serde's `Empty` serializes to nothing, which Cyclone DDS (and so
+/// rmw_cyclonedds / Fast DDS readers) refuse to deserialize; Rust readers of that `Empty`
+/// ignore the byte (rustdds drops trailing bytes).
+#[derive(serde::Serialize, Debug, Default)]
+struct WireEmpty {
+    structure_needs_at_least_one_member: u8,
+}
+
 struct Outputs {
     twist: Publisher<geometry_msgs::TwistStamped>,
     gripper: Publisher<std_msgs::Float64MultiArray>,
-    done: Publisher<std_msgs::Empty>,
+    done: Publisher<WireEmpty>,
 }
 
 impl Outputs {
@@ -230,7 +239,7 @@ impl Outputs {
             Output::Done => {
                 log::info!("segment done");
                 self.done
-                    .publish(std_msgs::Empty::default())
+                    .publish(WireEmpty::default())
                     .map_err(|e| format!("{e:?}"))
             }
         };

@@ -496,7 +496,7 @@ async fn control_socket(
         let out = tokio::select! {
             m = rx.next() => match m {
                 Some(Ok(Message::Text(t))) => {
-                    if let Handled::Input(i) = session.handle(app.now_s(), t.as_str()) {
+                    if let Handled::Input(i) | Handled::Clock(i) = session.handle(app.now_s(), t.as_str()) {
                         if !app.send(Event::Input(i)) {
                             break;
                         }
