@@ -80,6 +80,7 @@ fn package_of(role: &str) -> (&'static str, &'static str) {
         "recorder" => ("bags", "recorder"),
         "hitl_bags" => ("bags", "hitl_bags"),
         "scripted_operator" => ("sim_robot", "scripted_operator"),
+        "operator_app" => ("operator_app", "operator_app"),
         "policy_runner" => ("policy_runner", "policy_runner"),
         other => unreachable!("no role {other}"),
     }
@@ -263,7 +264,38 @@ fn node_commands(o: &Options, binaries: &Binaries, out: &Path, record: bool) -> 
             format!("seed:={}", o.seed),
         ],
     );
+    // `--operator app`: a person on the phone page instead (issue 14).
+    add(
+        "operator_app",
+        None,
+        vec![s("-r"), s("__node:=operator_app")],
+    );
     list
+}
+
+/// Shows the phone page's URL and QR code, which operator_app printed at start-up (its stdout,
+/// in its log), on the harness's stderr.
+fn print_operator_url(log: &Path) {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("operator_app: open "))
+        .collect();
+    let end = lines
+        .iter()
+        .position(|l| l.starts_with("operator_app: certificate"))
+        .map_or(lines.len(), |i| i + 1);
+    if lines.is_empty() {
+        eprintln!(
+            "harness: operator_app is up; its URL is in {}",
+            log.display()
+        );
+        return;
+    }
+    eprintln!("harness: the operator's phone page (scan the code, or open the URL):");
+    for l in &lines[..end] {
+        eprintln!("{l}");
+    }
 }
 
 /// `path` made absolute against the working directory (nodes get paths that do not depend on
@@ -399,6 +431,10 @@ fn wait_until_up(
         "scripted_operator",
         "scripted_operator: /operator/delta_twist_cmds".to_owned(),
     );
+    want(
+        "operator_app",
+        "operator_app: /operator/delta_twist_cmds".to_owned(),
+    );
     for i in 0..o.robots {
         want("sim_robot", format!("robot_{i}/sim_robot: joint_states"));
         // A first estimate: the simulator's clouds reach perception and it sees the table.
@@ -465,6 +501,7 @@ fn wait_until_up(
         }
         if probes.operator.get_publisher_count(n) > 0 {
             seen.push("scripted_operator: /operator/delta_twist_cmds".to_owned());
+            seen.push("operator_app: /operator/delta_twist_cmds".to_owned());
         }
         for (i, p) in probes.policy.iter().enumerate() {
             if p.get_publisher_count(n) > 0 {
@@ -1113,6 +1150,9 @@ fn run() -> Result<ExitCode> {
         eprintln!("harness: startup failed: {why}");
         sup.shutdown(SHUTDOWN_GRACE);
         return Ok(ExitCode::from(EXIT_FAILED));
+    }
+    if o.starts("operator_app") {
+        print_operator_url(&out.join("logs").join("operator_app.log"));
     }
 
     let state = RefCell::new(State {

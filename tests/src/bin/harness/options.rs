@@ -73,7 +73,7 @@ pub struct Options {
     pub episodes: u32,
     /// The mode of every goal.
     pub mode: Mode,
-    /// The operator (only `scripted` so far).
+    /// The operator: `scripted` (the scripted operator) or `app` (the phone page, a person).
     pub operator: String,
     /// Base seed: robot `i` episode `k` runs seed `seed + 10000 i + k`.
     pub seed: u32,
@@ -141,7 +141,7 @@ impl Default for Options {
 }
 
 /// The roles the harness starts, in start order.
-pub const ROLES: [&str; 8] = [
+pub const ROLES: [&str; 9] = [
     "tamp_planner",
     "fleet_queue",
     "sim_robot",
@@ -150,6 +150,7 @@ pub const ROLES: [&str; 8] = [
     "recorder",
     "policy_runner",
     "scripted_operator",
+    "operator_app",
 ];
 
 /// A bad command line.
@@ -200,7 +201,9 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
                        --mode policy
   --until-valid N      run until N episodes ended without a TAMP failure (the paper's
                        rollout count; --episodes ignored, at most 2 N per robot)
-  --operator KIND      scripted (default; the only one so far)
+  --operator KIND      scripted (default: the scripted operator) | app: a person, on the
+                       phone page of operator_app; the harness prints its URL and QR
+                       code (reach it from the LAN: tests/harness --lan)
   --seed S             base seed: robot i, episode k runs seed S + 10000 i + k; the
                        simulator of robot i starts with seed S + i (default 0)
   --out DIR            logs, episodes.jsonl, summary.json, bags (default
@@ -220,7 +223,8 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
                        --node-arg teleop_gate:-p --node-arg teleop_gate:human_timeout_s:=60)
   --up                 start and supervise the nodes until Ctrl-C; send no goals
   --only R1,R2         start only these roles (tamp_planner, fleet_queue, sim_robot,
-                       perception, teleop_gate, recorder, scripted_operator; perception
+                       perception, teleop_gate, recorder, scripted_operator,
+                       operator_app; perception
                        runs only with --observation estimated)
   --bin-dir DIR        the executables' directory (default: the harness's own, i.e.
                        ${CARGO_TARGET_DIR:-target}/<profile>)
@@ -319,12 +323,8 @@ where
             }
             "--operator" => {
                 let v = value(&name)?;
-                if v != "scripted" {
-                    return Err(bad(
-                        &name,
-                        &v,
-                        "only `scripted` exists so far (the phone page is not written)",
-                    ));
+                if v != "scripted" && v != "app" {
+                    return Err(bad(&name, &v, "one of scripted, app"));
                 }
                 o.operator = v;
             }
@@ -450,7 +450,10 @@ impl Options {
         // A policy does the human actions: no operator; only then a policy runner.
         match role {
             "policy_runner" if !self.mode.uses_policy() => return false,
-            "scripted_operator" if self.mode.uses_policy() => return false,
+            "scripted_operator" if self.mode.uses_policy() || self.operator == "app" => {
+                return false
+            }
+            "operator_app" if self.mode.uses_policy() || self.operator != "app" => return false,
             _ => {}
         }
         self.only.is_empty() || self.only.iter().any(|r| r == role)
@@ -562,7 +565,10 @@ mod tests {
         assert!(p.starts("policy_runner") && !p.starts("scripted_operator"));
         let h = run(&[]);
         assert!(!h.starts("policy_runner") && h.starts("scripted_operator"));
-        assert!(err(&["--operator", "phone"]).contains("only `scripted`"));
+        assert!(err(&["--operator", "phone"]).contains("one of scripted, app"));
+        let a = run(&["--operator", "app"]);
+        assert!(a.starts("operator_app") && !a.starts("scripted_operator"));
+        assert!(!h.starts("operator_app"));
         assert!(err(&["--time-scale", "0"]).contains("(0, 1000]"));
         assert!(err(&["--time-scale", "NaN"]).contains("(0, 1000]"));
         assert!(err(&["--time-limit-s", "-1"]).contains("> 0"));

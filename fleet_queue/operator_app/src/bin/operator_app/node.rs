@@ -61,6 +61,9 @@ fn spec() -> NodeSpec {
         ParamDecl::string_array("tls_san", &[])
             .read_only()
             .describe("extra DNS names / IP addresses of the self-signed certificate (default: localhost, 127.0.0.1, the hostname and the primary IPv4 address)"),
+        ParamDecl::string("url_host", "")
+            .read_only()
+            .describe("host name or address in the printed URL; empty: bind_address if specific, else the primary IPv4 address"),
         ParamDecl::string("state_dir", "")
             .read_only()
             .describe("where the self-signed certificate is kept so a phone's exception survives restarts; empty: $XDG_STATE_HOME or ~/.local/state, /operator_app; 'none': a new one each start"),
@@ -148,6 +151,7 @@ struct Settings {
     watchdog_timeout_s: f64,
     camera: String,
     print_qr: bool,
+    url_host: String,
     web: WebConfig,
 }
 
@@ -186,6 +190,7 @@ fn settings(p: &Params) -> Result<Settings> {
         frame_id: p.str("frame_id")?.to_string(),
         watchdog_timeout_s: p.f64("watchdog_timeout_s")?,
         print_qr: p.bool("print_qr")?,
+        url_host: p.str("url_host")?.to_string(),
         web: WebConfig {
             session: SessionConfig {
                 max_input_age_s: p.f64("max_input_age_s")?,
@@ -381,7 +386,11 @@ fn run() -> Result<ExitCode> {
         shared: shared.clone(),
         epoch,
     })?;
-    let url_host = tls::url_host(s.bind, &tls.names);
+    let url_host = if s.url_host.is_empty() {
+        tls::url_host(s.bind, &tls.names)
+    } else {
+        s.url_host.clone()
+    };
     let url = format!("https://{url_host}:{}/?token={}", server.port, s.token);
     // The URL goes to stdout for the person who started the node, never to the log.
     println!("operator_app: open {url}");
