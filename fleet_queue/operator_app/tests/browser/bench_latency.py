@@ -150,6 +150,8 @@ def main():
     ap.add_argument("--path", choices=["dds", "osc"], default="dds")
     ap.add_argument("--count", type=int, default=3000)
     ap.add_argument("--rate-hz", type=float, default=90.0)
+    ap.add_argument("--robots", type=int, default=1, help="fleet size of --path osc")
+    ap.add_argument("--screenshot", help="save the page (camera shown) to this PNG first")
     a = ap.parse_args()
     if [i for i in interfaces() if i != "lo"]:
         sys.exit("bench: run it under scripts/netns-run (it opens DDS)")
@@ -173,7 +175,7 @@ def main():
         out = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_osc_{os.getpid()}"
         procs.append(subprocess.Popen(
             [str(harness), "--bin-dir", str(harness.parent), "--operator", "app", "--mode", "conventional",
-             "--robots", "1", "--episodes", "1", "--time-limit-s", "600", "--out", str(out),
+             "--robots", str(a.robots), "--episodes", "1", "--time-limit-s", "600", "--out", str(out),
              "--node-arg", "operator_app:-p", "--node-arg", f"operator_app:port:={PORT}",
              "--node-arg", "operator_app:-p", "--node-arg", f"operator_app:token:={TOKEN}",
              "--node-arg", "operator_app:-p", "--node-arg", "operator_app:print_qr:=false",
@@ -197,6 +199,9 @@ def main():
             wait(lambda: page.text_content("#robot") == "robot_0", "robot_0 granted", active_timeout)
             wait(lambda: page.evaluate("operatorState.ws && operatorState.ws.readyState === 1")
                  and "ms" in page.text_content("#rtt"), "link and clock", 10)
+            if a.screenshot:
+                wait(lambda: page.evaluate("window.framesDrawn || 0") >= 3 or a.path == "dds", "camera frames", 30)
+                page.screenshot(path=a.screenshot)
             offset = calibrate(page)
             sent = page.evaluate(STREAM_JS, [a.count, a.rate_hz, CODES])
             time.sleep(0.5)  # let the last ones arrive
