@@ -11,10 +11,33 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp2, Device, Layout, Shape, Tensor};
 
+/// e^x for f32 in plain arithmetic (Cephes' `expf`: x = n·ln2 + r, |r| ≤ ln2/2, a degree-6
+/// polynomial for e^r; relative error ≈ 2e-7), written without calls or branches so that the
+/// loops over a layer's gates are vectorized (libm's `expf` is a call per element).
+#[inline(always)]
+pub(crate) fn exp_f32(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23: adding it rounds to an integer
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
 /// Logistic function.
-#[inline]
+#[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp_f32(-x))
+}
+
+/// tanh(x) = 2·σ(2x) − 1.
+#[inline(always)]
+pub(crate) fn tanh(x: f32) -> f32 {
+    2.0 / (1.0 + exp_f32(-2.0 * x)) - 1.0
 }
 
 /// The activated gates of one step for one row: `pre` (4H) in, `gates` (4H: i, f, g, o
@@ -26,10 +49,10 @@ pub(crate) fn cell(pre: &[f32], gates: &mut [f32], c: &mut [f32], tc: &mut [f32]
     for j in 0..n {
         let i = sigmoid(pre[j]);
         let f = sigmoid(pre[n + j]);
-        let g = pre[2 * n + j].tanh();
+        let g = tanh(pre[2 * n + j]);
         let o = sigmoid(pre[3 * n + j]);
         let cn = f * c[j] + i * g;
-        let t = cn.tanh();
+        let t = tanh(cn);
         gates[j] = i;
         gates[n + j] = f;
         gates[2 * n + j] = g;
@@ -200,5 +223,29 @@ impl CustomOp2 for LstmSeq {
         };
         let dxw = Tensor::from_vec(dg, (t_len * b, 4 * h), &dev)?;
         Ok((Some(dxw), Some(dw)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_exp_sigmoid_tanh_are_accurate() {
+        let mut worst = (0.0f64, 0.0f64, 0.0f64);
+        for i in -20_000..=20_000 {
+            let x = i as f32 * 0.004; // −80 … 80
+            let e = f64::from(x).exp();
+            worst.0 = worst.0.max((f64::from(exp_f32(x)) - e).abs() / e);
+            let s = 1.0 / (1.0 + (-f64::from(x)).exp());
+            worst.1 = worst.1.max((f64::from(sigmoid(x)) - s).abs());
+            worst.2 = worst
+                .2
+                .max((f64::from(tanh(x)) - f64::from(x).tanh()).abs());
+        }
+        assert!(worst.0 < 5e-7, "exp relative error {}", worst.0);
+        assert!(worst.1 < 2e-7 && worst.2 < 5e-7, "{worst:?}");
+        assert_eq!(exp_f32(-1000.0), exp_f32(-87.0));
+        assert!(exp_f32(1000.0).is_finite());
     }
 }

@@ -146,6 +146,8 @@ pub struct Trainer {
     losses: Vec<LossRecord>,
     git_commit: String,
     acc: (f64, u64),
+    /// Seconds of the last step's forward pass, backward pass and update (for benchmarks).
+    pub last_step_phases_s: [f64; 3],
 }
 
 impl std::fmt::Debug for Trainer {
@@ -193,6 +195,7 @@ impl Trainer {
             losses: Vec::new(),
             git_commit,
             acc: (0.0, 0),
+            last_step_phases_s: [0.0; 3],
         })
     }
 
@@ -280,6 +283,7 @@ impl Trainer {
 
     /// One optimizer update on the next batch; returns its loss.
     pub fn train_step(&mut self) -> Result<f32, Error> {
+        let t0 = Instant::now();
         let w = self.next_windows();
         let (t, b, d) = (self.model.seq_len, w.len(), self.model.obs_dim);
         let batch = make_batch(&self.data.train, &w, t, d);
@@ -288,9 +292,10 @@ impl Trainer {
         let act = Tensor::from_vec(batch.actions, (t * b, ACTION_DIM), &dev)?;
         let vars = self
             .params
-            .tensors()?
+            .data
             .iter()
-            .map(Var::from_tensor)
+            .zip(&self.params.shapes)
+            .map(|(d, s)| Var::from_vec(d.clone(), s.as_slice(), &dev))
             .collect::<candle_core::Result<Vec<Var>>>()?;
         let p: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
         let loss = model::loss(&self.model, &p, &obs, &act, t, b)?;
@@ -304,7 +309,9 @@ impl Trainer {
                 ),
             });
         }
+        let t1 = Instant::now();
         let grads = loss.backward()?;
+        let t2 = Instant::now();
         self.step += 1;
         let c = &self.config;
         let (b1, b2) = (c.beta1 as f32, c.beta2 as f32);
@@ -329,6 +336,11 @@ impl Trainer {
         }
         self.acc.0 += f64::from(loss_value);
         self.acc.1 += 1;
+        self.last_step_phases_s = [
+            (t1 - t0).as_secs_f64(),
+            (t2 - t1).as_secs_f64(),
+            t2.elapsed().as_secs_f64(),
+        ];
         Ok(loss_value)
     }
 

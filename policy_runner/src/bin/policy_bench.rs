@@ -37,6 +37,18 @@ struct Args {
     hidden: usize,
 }
 
+/// CPU seconds this process has used (utime + stime of /proc/self/stat, 100 Hz ticks).
+fn cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = &s[s.rfind(')')? + 2..];
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
@@ -94,14 +106,28 @@ fn main() -> anyhow::Result<()> {
         t.train_step()?;
     }
     let mut times = Vec::with_capacity(a.train_steps);
+    let mut phases = [0.0f64; 3];
+    let cpu0 = cpu_s();
     for _ in 0..a.train_steps {
         let s = Instant::now();
         t.train_step()?;
         times.push(s.elapsed().as_secs_f64());
+        for (p, x) in phases.iter_mut().zip(t.last_step_phases_s) {
+            *p += x / a.train_steps as f64;
+        }
     }
+    let cpu_step_s = (cpu_s() - cpu0) / a.train_steps as f64;
     times.sort_by(f64::total_cmp);
     let step_s = quantile(&times, 0.5);
     let seq_per_s = a.batch as f64 / step_s;
+    println!(
+        "train phases (mean wall): forward {:.1} ms, backward {:.1} ms, Adam {:.1} ms; CPU time per step {:.1} ms = {:.0} seq per CPU-second",
+        phases[0] * 1e3,
+        phases[1] * 1e3,
+        phases[2] * 1e3,
+        cpu_step_s * 1e3,
+        a.batch as f64 / cpu_step_s
+    );
     println!(
         "train: {params} parameters, batch {}, T {}, {} threads: median step {:.1} ms (min {:.1}, max {:.1}) = {:.0} seq/s ({:.0} seq/s per core)",
         a.batch,
@@ -128,16 +154,18 @@ fn main() -> anyhow::Result<()> {
     }
     let mut lat = Vec::with_capacity(a.infer_steps);
     let mut sink = 0.0f32;
+    let cpu1 = cpu_s();
     for i in 0..a.infer_steps {
         let s = Instant::now();
         let act = p.act(&obs[i % 64])?;
         lat.push(s.elapsed().as_secs_f64() * 1e6);
         sink += act[0];
     }
+    let infer_cpu_us = (cpu_s() - cpu1) / a.infer_steps as f64 * 1e6;
     lat.sort_by(f64::total_cmp);
     let (p50, p99) = (quantile(&lat, 0.5), quantile(&lat, 0.99));
     println!(
-        "inference: batch 1, one thread, {} steps: p50 {p50:.0} µs, p99 {p99:.0} µs, max {:.0} µs (checksum {sink:.3})",
+        "inference: batch 1, one thread, {} steps: p50 {p50:.0} µs, p99 {p99:.0} µs, max {:.0} µs, mean CPU {infer_cpu_us:.0} µs (checksum {sink:.3})",
         a.infer_steps,
         lat[lat.len() - 1]
     );
@@ -153,9 +181,13 @@ fn main() -> anyhow::Result<()> {
             "train_step_ms_median": step_s * 1e3,
             "train_seq_per_s": seq_per_s,
             "train_seq_per_s_per_core": seq_per_s / a.threads as f64,
+            "train_cpu_ms_per_step": cpu_step_s * 1e3,
+            "train_seq_per_cpu_s": a.batch as f64 / cpu_step_s,
+            "train_phases_ms": phases.map(|p| p * 1e3),
             "infer_us_p50": p50,
             "infer_us_p99": p99,
             "infer_us_max": lat[lat.len() - 1],
+            "infer_cpu_us_mean": infer_cpu_us,
         })
     );
     Ok(())
