@@ -86,6 +86,10 @@ fn spec() -> NodeSpec {
             .range_f64(5.0, 90.0)
             .read_only()
             .describe("tilt from the pose at deadman-down that gives full angular speed (tilt mode)"),
+        ParamDecl::double("pad_dead_zone", 0.05)
+            .range_f64(0.0, 0.5)
+            .read_only()
+            .describe("pad deflections below this fraction of full count as zero"),
         ParamDecl::string("frame_id", "panda_link0")
             .read_only()
             .describe("frame_id of the twists (the robot base frame)"),
@@ -177,7 +181,7 @@ fn settings(p: &Params) -> Result<Settings> {
         max_angular_speed_rad_per_s: p.f64("max_angular_speed_rad_per_s")?,
         precision_scale: p.f64("precision_scale")?,
         tilt_full_deg: p.f64("tilt_full_deg")?,
-        ..MappingConfig::default()
+        dead_zone: p.f64("pad_dead_zone")?,
     };
     let camera = p.str("camera")?.to_string();
     Ok(Settings {
