@@ -2,14 +2,16 @@
 //! through time written out): candle's autograd over per-step `narrow`s of the gate vector
 //! allocates a zero-padded copy of the whole tensor for every slice, which dominated the step.
 //!
-//! The op takes the input projections of every step, `xw` = x·W_ihᵀ + b_ih + b_hh, time-major
-//! ((T·B) × 4H, gate order i, f, g, o as in torch) and W_hh (4H × H), and returns the hidden
-//! states of every step ((T·B) × H), starting from zero state. Its backward returns the
-//! gradient of `xw` (from which autograd finishes W_ih, the biases and the input) and of W_hh.
+//! The op takes the input projections of every step, `xw` = x·W_ihᵀ, time-major ((T·B) × 4H,
+//! gate order i, f, g, o as in torch), W_hh (4H × H) and the bias b_ih + b_hh (4H), and returns
+//! the hidden states of every step ((T·B) × H), starting from zero state. Its backward returns
+//! the gradients of `xw` (from which autograd finishes W_ih and the input), of W_hh and of the
+//! bias (the row sums of the gate gradients: candle's broadcast-add backward is a strided
+//! reduction over the whole gate tensor).
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp2, Device, Layout, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Tensor};
 
 /// e^x for f32 in plain arithmetic (Cephes' `expf`: x = n·ln2 + r, |r| ≤ ln2/2, a degree-6
 /// polynomial for e^r; relative error ≈ 2e-7), written without calls or branches so that the
@@ -101,7 +103,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&
     Ok(&v[a..b])
 }
 
-impl CustomOp2 for LstmSeq {
+impl CustomOp3 for LstmSeq {
     fn name(&self) -> &'static str {
         "lstm-seq"
     }
@@ -112,20 +114,24 @@ impl CustomOp2 for LstmSeq {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (t_len, b, h) = (self.t, self.b, self.h);
         let xw = slice(s1, l1, "xw")?;
         let w = slice(s2, l2, "w_hh")?;
-        if xw.len() != t_len * b * 4 * h || w.len() != 4 * h * h {
+        let bias = slice(s3, l3, "bias")?;
+        if xw.len() != t_len * b * 4 * h || w.len() != 4 * h * h || bias.len() != 4 * h {
             return Err(candle_core::Error::Msg(format!(
-                "lstm: xw has {} values, w_hh {} (T {t_len}, B {b}, H {h})",
+                "lstm: xw has {} values, w_hh {}, bias {} (T {t_len}, B {b}, H {h})",
                 xw.len(),
-                w.len()
+                w.len(),
+                bias.len()
             )));
         }
         let dev = Device::Cpu;
-        // W_hhᵀ (H × 4H) contiguous: h·W_hhᵀ reads it row by row.
-        let wt = Tensor::from_slice(w, (4 * h, h), &dev)?.t()?.contiguous()?;
+        // W_hhᵀ as a transposed view (gemm packs it either way).
+        let wt = Tensor::from_slice(w, (4 * h, h), &dev)?.t()?;
         let mut gates = vec![0.0f32; t_len * b * 4 * h];
         let mut c = vec![0.0f32; t_len * b * h];
         let mut tc = vec![0.0f32; t_len * b * h];
@@ -133,7 +139,7 @@ impl CustomOp2 for LstmSeq {
         let mut c_prev = vec![0.0f32; b * h];
         for t in 0..t_len {
             let x_t = &xw[t * b * 4 * h..(t + 1) * b * 4 * h];
-            let pre: Vec<f32> = if t == 0 {
+            let mut pre: Vec<f32> = if t == 0 {
                 x_t.to_vec()
             } else {
                 let hp = Tensor::from_slice(&hs[(t - 1) * b * h..t * b * h], (b, h), &dev)?;
@@ -143,6 +149,11 @@ impl CustomOp2 for LstmSeq {
                 }
                 r
             };
+            for row in pre.chunks_exact_mut(4 * h) {
+                for (p, b) in row.iter_mut().zip(bias) {
+                    *p += b;
+                }
+            }
             for row in 0..b {
                 let o4 = (t * b + row) * 4 * h;
                 let o1 = (t * b + row) * h;
@@ -171,9 +182,10 @@ impl CustomOp2 for LstmSeq {
         &self,
         _xw: &Tensor,
         w_hh: &Tensor,
+        _bias: &Tensor,
         _res: &Tensor,
         grad_res: &Tensor,
-    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (t_len, b, h) = (self.t, self.b, self.h);
         let cache = self
             .cache
@@ -221,8 +233,15 @@ impl CustomOp2 for LstmSeq {
         } else {
             Tensor::zeros((4 * h, h), candle_core::DType::F32, &dev)?
         };
+        let mut db = vec![0.0f32; 4 * h];
+        for row in dg.chunks_exact(4 * h) {
+            for (s, d) in db.iter_mut().zip(row) {
+                *s += d;
+            }
+        }
+        let db = Tensor::from_vec(db, 4 * h, &dev)?;
         let dxw = Tensor::from_vec(dg, (t_len * b, 4 * h), &dev)?;
-        Ok((Some(dxw), Some(dw)))
+        Ok((Some(dxw), Some(dw), Some(db)))
     }
 }
 

@@ -244,8 +244,8 @@ pub fn rnn_forward(
     let mut x = obs.clone();
     for l in 0..cfg.layers {
         let bias = (&p[Ix::b_ih(l)] + &p[Ix::b_hh(l)])?;
-        let xw = linear(&x, &p[Ix::w_ih(l)], &bias)?.contiguous()?;
-        x = xw.apply_op2(&p[Ix::w_hh(l)], LstmSeq::new(t, b, cfg.hidden))?;
+        let xw = x.matmul(&p[Ix::w_ih(l)].t()?)?;
+        x = xw.apply_op3(&p[Ix::w_hh(l)], &bias, LstmSeq::new(t, b, cfg.hidden))?;
     }
     Ok(x)
 }
