@@ -56,6 +56,7 @@ class Shadow:
         self.done = peer.reader("rt/shadow/segment_done", t.Empty)
         self.last_twist = None
         self.twist_at = 0.0
+        self.new = False
         self.grip = None
         self.dones = 0
 
@@ -64,6 +65,7 @@ class Shadow:
         if ms:
             self.last_twist = t.twist_values(ms[-1])
             self.twist_at = time.perf_counter()
+            self.new = True
         gs = self.gripper.take(N=100)
         if gs and gs[-1].data:
             self.grip = gs[-1].data[0]
@@ -85,7 +87,7 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
          "-r", "/operator/delta_twist_cmds:=/shadow/delta_twist_cmds",
          "-r", "/operator/gripper:=/shadow/gripper", "-r", "/operator/segment_done:=/shadow/segment_done",
          "-p", "seed:=0"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        env=env, stdout=subprocess.DEVNULL, stderr=open(tmp_path / "shadow_operator.log", "w"))
     out_lines = []
     reader = threading.Thread(target=lambda: out_lines.extend(harness.stdout), daemon=True)
     reader.start()
@@ -93,6 +95,7 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
     shadow = Shadow(peer)
     deadline = time.perf_counter() + LIMIT_S
     peak = None
+    stats = None
     url = f"https://127.0.0.1:{PORT}/?token={TOKEN}"
     try:
         with sync_playwright() as p:
@@ -120,6 +123,8 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
             dones_done = 0
             grip_page = None
             peak = [0.0] * 6
+            stats = {"presses": 0, "gripper_taps": 0, "dones": 0, "twists_relayed": 0}
+            done_release_at = None
             last_check = 0.0
             held = False
             while harness.poll() is None:
@@ -142,10 +147,16 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
                     if 0 in phone.touches:
                         phone.up(0)
                     phone.down(0, phone.center("#hold"))
+                    stats["presses"] += 1
                     held = True
-                if not fresh:
-                    time.sleep(0.005)
+                if done_release_at is not None and now >= done_release_at:
+                    phone.up(8)  # the end of the long press on Done
+                    done_release_at = None
+                if not (fresh and shadow.new):
+                    time.sleep(0.003)
                     continue
+                shadow.new = False
+                stats["twists_relayed"] += 1
                 lx, ly, lz, ax, ay, az = shadow.last_twist
                 peak = [max(a, abs(b)) for a, b in zip(peak, shadow.last_twist)]
                 phone.move(1, (cl[0] - ly / t.MAX_V * rl, cl[1] - lx / t.MAX_V * rl))
@@ -156,12 +167,12 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
                     phone.down(9, phone.center("#gripper"))
                     phone.up(9)
                     grip_page = -grip_page
-                if shadow.dones > dones_done:
+                    stats["gripper_taps"] += 1
+                if shadow.dones > dones_done and done_release_at is None:
                     dones_done = shadow.dones
                     phone.down(8, phone.center("#done"))
-                    time.sleep(0.6)  # the long press
-                    phone.up(8)
-                time.sleep(0.01)
+                    done_release_at = now + 0.6  # a long press, released by the loop
+                    stats["dones"] += 1
             browser.close()
     finally:
         for proc in (shadow_proc,):
@@ -177,4 +188,5 @@ def test_a_scripted_browser_finishes_a_square_episode(tmp_path):
         peer.close()
     summary = next((json.loads(line) for line in reversed(out_lines) if re.match(r"\s*\{", line)), None)
     assert summary is not None, f"no JSON line from the harness:\n{''.join(out_lines[-20:])}"
-    assert summary["successes"] == 1, (summary, f"peak shadow twist {peak}")
+    assert summary["successes"] == 1, (summary, stats, f"peak shadow twist {peak}",
+                                       f"logs: {tmp_path}")
