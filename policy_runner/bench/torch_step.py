@@ -110,9 +110,9 @@ def main():
                 lat.append(e * 1e6)
     infer_cpu_us = (time.process_time() - cpu1) / (200 + a.infer_steps) * 1e6
     lat.sort()
-    q = lambda p: lat[round((len(lat) - 1) * p)]
+    q = lambda p: lat[round((len(lat) - 1) * p)]  # noqa: E731
     print(f"torch inference: batch 1, {a.threads} threads, {a.infer_steps} steps: "
-          f"p50 {q(0.5):.0f} µs, p99 {q(0.99):.0f} µs, mean CPU {infer_cpu_us:.0f} µs "
+          f"p50 {q(0.5):.0f} µs, p90 {q(0.9):.0f} µs, p99 {q(0.99):.0f} µs, mean CPU {infer_cpu_us:.0f} µs "
           f"(last action {action[:3]})")
     print(json.dumps({
         "impl": f"torch {torch.__version__}",
@@ -120,8 +120,9 @@ def main():
         "threads": a.threads, "train_step_ms_median": step_s * 1e3,
         "train_seq_per_s": seq_per_s, "train_seq_per_s_per_core": seq_per_s / a.threads,
         "train_cpu_ms_per_step": cpu_step_s * 1e3, "train_seq_per_cpu_s": a.batch / cpu_step_s,
-        "infer_us_p50": q(0.5), "infer_us_p99": q(0.99), "infer_us_max": lat[-1],
+        "infer_us_p50": q(0.5), "infer_us_p90": q(0.9), "infer_us_p99": q(0.99), "infer_us_max": lat[-1],
         "infer_cpu_us_mean": infer_cpu_us,
+        "loadavg_1m": os.getloadavg()[0],
     }))
 
 

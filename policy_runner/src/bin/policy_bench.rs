@@ -49,6 +49,14 @@ fn cpu_s() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// The host's 1-minute load average (/proc/loadavg): the figures' context on a shared machine.
+fn loadavg() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
@@ -163,11 +171,17 @@ fn main() -> anyhow::Result<()> {
     }
     let infer_cpu_us = (cpu_s() - cpu1) / a.infer_steps as f64 * 1e6;
     lat.sort_by(f64::total_cmp);
-    let (p50, p99) = (quantile(&lat, 0.5), quantile(&lat, 0.99));
+    let (p50, p90, p99) = (
+        quantile(&lat, 0.5),
+        quantile(&lat, 0.9),
+        quantile(&lat, 0.99),
+    );
+    let over_1ms = lat.iter().filter(|&&x| x > 1000.0).count() as f64 / lat.len() as f64;
     println!(
-        "inference: batch 1, one thread, {} steps: p50 {p50:.0} µs, p99 {p99:.0} µs, max {:.0} µs, mean CPU {infer_cpu_us:.0} µs (checksum {sink:.3})",
+        "inference: batch 1, one thread, {} steps: p50 {p50:.0} µs, p90 {p90:.0} µs, p99 {p99:.0} µs, max {:.0} µs, {:.2} % over 1 ms, mean CPU {infer_cpu_us:.0} µs (checksum {sink:.3})",
         a.infer_steps,
-        lat[lat.len() - 1]
+        lat[lat.len() - 1],
+        over_1ms * 100.0
     );
     println!(
         "{}",
@@ -185,9 +199,12 @@ fn main() -> anyhow::Result<()> {
             "train_seq_per_cpu_s": a.batch as f64 / cpu_step_s,
             "train_phases_ms": phases.map(|p| p * 1e3),
             "infer_us_p50": p50,
+            "infer_us_p90": p90,
             "infer_us_p99": p99,
+            "infer_frac_over_1ms": over_1ms,
             "infer_us_max": lat[lat.len() - 1],
             "infer_cpu_us_mean": infer_cpu_us,
+            "loadavg_1m": loadavg(),
         })
     );
     Ok(())
