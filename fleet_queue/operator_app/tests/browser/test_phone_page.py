@@ -14,7 +14,7 @@ secure context; a bad token gets 401, a wrong Origin 403, a second page 409 (and
 "Take over"); the status bar shows robot_0 and 1 waiting; a camera pixel matches the published
 image; nothing moves without the deadman; deadman + pads give >= 40 TwistStamped/s with the right
 axes, signs and scale; a tilt gives the right angular rate; release gives one zero within 150 ms
-and then silence; gripper and long-press done arrive; offline gives a zero within 150 ms and no
+and then silence; gripper and long-press done arrive; the laptop keys do the same as the pads; offline gives a zero within 150 ms and no
 late twist reaches DDS after the link returns; a grant change while held gives a zero and nothing
 until the deadman is pressed again; closing the tab gives a zero. A screenshot is saved
 ($OPERATOR_APP_SCREENSHOT, else the test's tmp dir).
@@ -502,6 +502,28 @@ def test_gripper_and_long_press_done(phone, peer):
     wait_until(lambda: rec.since(t2, "done"), "segment_done", 1.0)
     time.sleep(0.2)  # the window in which a second one would show
     assert len(rec.since(t2, "done")) == 1
+
+
+def test_laptop_keyboard(phone, peer):
+    rec = peer.recorder
+    kb = phone.page.keyboard
+    t0 = time.perf_counter()
+    kb.down("KeyW")  # a move key without the deadman (Space): nothing
+    time.sleep(0.3)  # the window in which nothing may arrive
+    assert rec.since(t0, "twist") == []
+    kb.down("Space")
+    wait_until(lambda: any(twist_values(m) == (MAX_V, 0.0, 0.0, 0.0, 0.0, 0.0) for _, m in rec.since(t0, "twist")),
+               "W + Space: full speed +x")
+    kb.up("KeyW")
+    t1 = time.perf_counter()
+    kb.down("KeyE")
+    wait_until(lambda: any(twist_values(m)[5] == -MAX_W for _, m in rec.since(t1, "twist")), "E: yaw clockwise")
+    t_up = time.perf_counter()
+    kb.up("Space")
+    zero_t = wait_until(lambda: next((t for t, m in rec.since(t_up, "twist") if is_zero(m)), None),
+                        "a zero after Space is released", timeout_s=1.0)
+    assert zero_t - t_up <= 0.150, f"zero {1000 * (zero_t - t_up):.0f} ms after release"
+    kb.up("KeyE")
 
 
 def test_link_loss_gives_a_zero_and_late_twists_are_dropped(phone, peer):
