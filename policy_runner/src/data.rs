@@ -73,30 +73,31 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 impl Dataset {
     /// Reads and checks `path` for `task`.
     pub fn load(path: &Path, task: &str) -> Result<Dataset, Error> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        let io = |source| Error::Io {
             path: path.to_owned(),
             source,
-        })?;
-        let npz = Npz::parse(&bytes).map_err(|e| match e {
-            Error::Npz { member, reason } if member.is_empty() => Error::Npz {
-                member: path.display().to_string(),
-                reason,
-            },
-            e => e,
-        })?;
+        };
+        // The hash streams the file; the archive reads only the members used (never images).
+        let mut hasher = Sha256::new();
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        std::io::copy(&mut f, &mut hasher).map_err(io)?;
+        let npz = Npz::open(path)?;
         let mut d = Dataset::from_npz(&npz, task)?;
         d.path = path.to_owned();
-        d.sha256 = sha256_hex(&bytes);
+        d.sha256 = hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         Ok(d)
     }
 
     /// Checks and flattens the members of an `.npz` for `task` (`path` and `sha256` empty).
     pub fn from_npz(npz: &Npz, task: &str) -> Result<Dataset, Error> {
         let attrs = npz
-            .files
-            .get("attributes.json")
+            .bytes("attributes.json")?
             .ok_or_else(|| data_err("attributes.json", "missing"))?;
-        let attrs: serde_json::Value = serde_json::from_slice(attrs)
+        let attrs: serde_json::Value = serde_json::from_slice(&attrs)
             .map_err(|e| data_err("attributes.json", format!("not JSON: {e}")))?;
         let env_args = attrs
             .get("data")
@@ -137,10 +138,7 @@ impl Dataset {
             max_delta_rot_rad: scale("max_delta_rot_rad")?,
         };
         let names = |mask: &str| -> Result<Vec<String>, Error> {
-            let a = npz
-                .arrays
-                .get(mask)
-                .ok_or_else(|| data_err(mask, "missing"))?;
+            let a = npz.array(mask)?.ok_or_else(|| data_err(mask, "missing"))?;
             match &a.data {
                 NpyData::Str(s) => Ok(s.clone()),
                 d => Err(data_err(
@@ -159,12 +157,12 @@ impl Dataset {
         let obs_member = |demo: &str, key: &str| format!("data/{demo}/obs/{key}");
         let with_fixture = all
             .iter()
-            .filter(|d| npz.arrays.contains_key(&obs_member(d, OBS_KEY_ORDER[4])))
+            .filter(|d| npz.contains(&obs_member(d, OBS_KEY_ORDER[4])))
             .count();
         if with_fixture != 0 && with_fixture != all.len() {
             let missing = all
                 .iter()
-                .find(|d| !npz.arrays.contains_key(&obs_member(d, OBS_KEY_ORDER[4])))
+                .find(|d| !npz.contains(&obs_member(d, OBS_KEY_ORDER[4])))
                 .map(|d| obs_member(d, OBS_KEY_ORDER[4]))
                 .unwrap_or_default();
             return Err(data_err(
@@ -186,8 +184,7 @@ impl Dataset {
         for (di, demo) in all.iter().enumerate() {
             let act_member = format!("data/{demo}/actions");
             let a = npz
-                .arrays
-                .get(&act_member)
+                .array(&act_member)?
                 .ok_or_else(|| data_err(&act_member, "missing"))?;
             let actions = a.to_f64().ok_or_else(|| {
                 data_err(
@@ -210,8 +207,7 @@ impl Dataset {
             for (ki, key) in key_names.iter().enumerate() {
                 let member = obs_member(demo, key);
                 let o = npz
-                    .arrays
-                    .get(&member)
+                    .array(&member)?
                     .ok_or_else(|| data_err(&member, "missing"))?;
                 let v = o.to_f64().ok_or_else(|| {
                     data_err(

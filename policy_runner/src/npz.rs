@@ -2,12 +2,15 @@
 //!
 //! It reads what `bags::npz` writes (stored members, `.npy` v1.0 headers) and what
 //! `numpy.savez` writes (stored members, ZIP64 extra fields, `.npy` v1.0–3.0). Compressed
-//! members (`numpy.savez_compressed`) are refused with an error naming the member. Every
-//! member's CRC-32 is checked. Element types: `<f8`, `<f4`, `|u1`, byte strings `|S{n}` and
+//! members (`numpy.savez_compressed`) are refused with an error naming the member. Only the
+//! directory is read when the file is opened; a member is read, CRC-checked and parsed when it
+//! is asked for. Element types: `<f8`, `<f4`, `|u1`, byte strings `|S{n}` and
 //! unicode strings `<U{n}` (UTF-32 little-endian), C order only.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
 
 use crate::Error;
 
@@ -56,14 +59,35 @@ impl NpyArray {
     }
 }
 
-/// The members of an `.npz`: arrays keyed by name without the `.npy` suffix (as `numpy.load`
-/// names them), other files (such as `attributes.json`) by their full name.
-#[derive(Debug, Default, Clone)]
+/// Where a member's bytes are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Member {
+    /// Offset of its local header.
+    local: u64,
+    /// Stored size.
+    size: u64,
+    /// CRC-32.
+    crc: u32,
+    /// Compression method (0: stored).
+    method: u16,
+}
+
+#[derive(Debug, Clone)]
+enum Source {
+    Bytes(Vec<u8>),
+    File(PathBuf),
+}
+
+/// An `.npz` archive: its directory, with each member read (CRC-checked) and parsed only when
+/// asked for, so that the images an export may hold are never read. Arrays are keyed by name
+/// without the `.npy` suffix (as `numpy.load` names them), other files (such as
+/// `attributes.json`) by their full name.
+#[derive(Debug, Clone)]
 pub struct Npz {
-    /// Arrays (members ending in `.npy`), by key.
-    pub arrays: BTreeMap<String, NpyArray>,
-    /// Other members, by file name.
-    pub files: BTreeMap<String, Vec<u8>>,
+    source: Source,
+    /// What errors about the archive itself name.
+    label: String,
+    members: BTreeMap<String, Member>,
 }
 
 fn u16_at(b: &[u8], at: usize) -> Option<u16> {
@@ -83,65 +107,111 @@ fn bad(member: &str, reason: impl Into<String>) -> Error {
     }
 }
 
-impl Npz {
-    /// Reads `path`.
-    pub fn read(path: &Path) -> Result<Npz, Error> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        Npz::parse(&bytes).map_err(|e| match e {
-            Error::Npz { member, reason } if member.is_empty() => Error::Npz {
-                member: path.display().to_string(),
-                reason,
-            },
-            e => e,
-        })
+impl Source {
+    fn len(&self) -> Result<u64, std::io::Error> {
+        match self {
+            Source::Bytes(b) => Ok(b.len() as u64),
+            Source::File(p) => Ok(std::fs::metadata(p)?.len()),
+        }
     }
 
-    /// Parses the bytes of an `.npz` (errors about the archive itself name the member "").
-    pub fn parse(b: &[u8]) -> Result<Npz, Error> {
-        if b.is_empty() {
-            return Err(bad("", "empty file (not an .npz)"));
+    /// `len` bytes at `offset`; `None` when the source is shorter.
+    fn read(&self, offset: u64, len: usize) -> Result<Option<Vec<u8>>, std::io::Error> {
+        match self {
+            Source::Bytes(b) => Ok(usize::try_from(offset)
+                .ok()
+                .and_then(|o| b.get(o..o.checked_add(len)?))
+                .map(<[u8]>::to_vec)),
+            Source::File(p) => {
+                let mut f = File::open(p)?;
+                if offset.saturating_add(len as u64) > f.metadata()?.len() {
+                    return Ok(None);
+                }
+                f.seek(SeekFrom::Start(offset))?;
+                let mut buf = vec![0u8; len];
+                f.read_exact(&mut buf)?;
+                Ok(Some(buf))
+            }
+        }
+    }
+}
+
+impl Npz {
+    /// Opens `path`, reading only its directory.
+    pub fn open(path: &Path) -> Result<Npz, Error> {
+        Npz::new(Source::File(path.to_owned()), path.display().to_string())
+    }
+
+    /// An `.npz` held in memory (errors about the archive itself name `<memory>`).
+    pub fn from_bytes(bytes: Vec<u8>) -> Result<Npz, Error> {
+        Npz::new(Source::Bytes(bytes), "<memory>".into())
+    }
+
+    fn new(source: Source, label: String) -> Result<Npz, Error> {
+        let io = |e: std::io::Error| bad(&label, e.to_string());
+        let len = source.len().map_err(io)?;
+        if len == 0 {
+            return Err(bad(&label, "empty file (not an .npz)"));
         }
         // End of central directory: the last signature within the last 64 KiB + 22 bytes.
-        let lo = b.len().saturating_sub(22 + 65_535);
-        let eocd = (lo..=b.len().saturating_sub(22))
+        let tail_len = len.min(22 + 65_535 + 20) as usize;
+        let tail_at = len - tail_len as u64;
+        let tail = source
+            .read(tail_at, tail_len)
+            .map_err(io)?
+            .unwrap_or_default();
+        let eocd = (0..=tail.len().saturating_sub(22))
             .rev()
-            .find(|&i| u32_at(b, i) == Some(0x0605_4b50))
-            .ok_or_else(|| bad("", "no ZIP end-of-central-directory record (not an .npz)"))?;
-        let mut count = u64::from(u16_at(b, eocd + 10).unwrap_or(0));
-        let mut dir_offset = u64::from(u32_at(b, eocd + 16).unwrap_or(0));
+            .find(|&i| u32_at(&tail, i) == Some(0x0605_4b50))
+            .ok_or_else(|| {
+                bad(
+                    &label,
+                    "no ZIP end-of-central-directory record (not an .npz)",
+                )
+            })?;
+        let mut count = u64::from(u16_at(&tail, eocd + 10).unwrap_or(0));
+        let mut dir_size = u64::from(u32_at(&tail, eocd + 12).unwrap_or(0));
+        let mut dir_offset = u64::from(u32_at(&tail, eocd + 16).unwrap_or(0));
         // ZIP64 end record, through its locator just before the classic one.
-        if eocd >= 20 && u32_at(b, eocd - 20) == Some(0x0706_4b50) {
-            let z64 = u64_at(b, eocd - 12).unwrap_or(0) as usize;
-            if u32_at(b, z64) == Some(0x0606_4b50) {
-                count = u64_at(b, z64 + 32).unwrap_or(count);
-                dir_offset = u64_at(b, z64 + 48).unwrap_or(dir_offset);
+        if eocd >= 20 && u32_at(&tail, eocd - 20) == Some(0x0706_4b50) {
+            let z64 = u64_at(&tail, eocd - 12).unwrap_or(0);
+            if let Some(rec) = source.read(z64, 56).map_err(io)? {
+                if u32_at(&rec, 0) == Some(0x0606_4b50) {
+                    count = u64_at(&rec, 32).unwrap_or(count);
+                    dir_size = u64_at(&rec, 40).unwrap_or(dir_size);
+                    dir_offset = u64_at(&rec, 48).unwrap_or(dir_offset);
+                }
             }
         }
-        let mut out = Npz::default();
-        let mut at = dir_offset as usize;
+        let dir = usize::try_from(dir_size)
+            .ok()
+            .and_then(|n| source.read(dir_offset, n).transpose())
+            .transpose()
+            .map_err(io)?
+            .ok_or_else(|| bad(&label, "the ZIP central directory runs past the end"))?;
+        let mut members = BTreeMap::new();
+        let mut at = 0usize;
         for _ in 0..count {
-            if u32_at(b, at) != Some(0x0201_4b50) {
-                return Err(bad("", "corrupt ZIP central directory"));
+            if u32_at(&dir, at) != Some(0x0201_4b50) {
+                return Err(bad(&label, "corrupt ZIP central directory"));
             }
-            let field = |off: usize| u16_at(b, at + off).map(usize::from);
+            let field = |off: usize| u16_at(&dir, at + off);
             let (Some(method), Some(name_len), Some(extra_len), Some(comment_len)) =
                 (field(10), field(28), field(30), field(32))
             else {
-                return Err(bad("", "truncated ZIP central directory"));
+                return Err(bad(&label, "truncated ZIP central directory"));
             };
-            let crc = u32_at(b, at + 16).unwrap_or(0);
-            let mut comp_size = u64::from(u32_at(b, at + 20).unwrap_or(0));
-            let mut size = u64::from(u32_at(b, at + 24).unwrap_or(0));
-            let mut local = u64::from(u32_at(b, at + 42).unwrap_or(0));
-            let name_bytes = b
+            let (name_len, extra_len) = (usize::from(name_len), usize::from(extra_len));
+            let crc = u32_at(&dir, at + 16).unwrap_or(0);
+            let mut comp_size = u64::from(u32_at(&dir, at + 20).unwrap_or(0));
+            let mut size = u64::from(u32_at(&dir, at + 24).unwrap_or(0));
+            let mut local = u64::from(u32_at(&dir, at + 42).unwrap_or(0));
+            let name_bytes = dir
                 .get(at + 46..at + 46 + name_len)
-                .ok_or_else(|| bad("", "truncated ZIP central directory"))?;
+                .ok_or_else(|| bad(&label, "truncated ZIP central directory"))?;
             let name = String::from_utf8_lossy(name_bytes).into_owned();
             // ZIP64 extra field: the 0xFFFFFFFF values, in order size, compressed, offset.
-            let extra = b
+            let extra = dir
                 .get(at + 46 + name_len..at + 46 + name_len + extra_len)
                 .unwrap_or(&[]);
             let mut e = 0;
@@ -159,41 +229,84 @@ impl Npz {
                 }
                 e += 4 + len;
             }
-            at += 46 + name_len + extra_len + comment_len;
-            if method != 0 {
-                return Err(bad(
-                    &name,
-                    format!(
-                        "compressed member (method {method}); write the file with numpy.savez \
-                         or hitl_bags export, not savez_compressed"
-                    ),
-                ));
-            }
-            let l = local as usize;
-            if u32_at(b, l) != Some(0x0403_4b50) {
-                return Err(bad(&name, "corrupt ZIP local header"));
-            }
-            let start = l
-                + 30
-                + usize::from(u16_at(b, l + 26).unwrap_or(0))
-                + usize::from(u16_at(b, l + 28).unwrap_or(0));
-            let data = b
-                .get(start..start + size as usize)
-                .ok_or_else(|| bad(&name, "member data runs past the end of the file"))?;
-            if crc32fast::hash(data) != crc {
-                return Err(bad(&name, "CRC-32 mismatch (corrupt file)"));
-            }
-            match name.strip_suffix(".npy") {
-                Some(key) => {
-                    let arr = parse_npy(data).map_err(|reason| bad(key, reason))?;
-                    out.arrays.insert(key.to_owned(), arr);
-                }
-                None => {
-                    out.files.insert(name, data.to_vec());
-                }
-            }
+            at += 46 + name_len + extra_len + usize::from(comment_len);
+            let key = name.strip_suffix(".npy").unwrap_or(&name).to_owned();
+            members.insert(
+                key,
+                Member {
+                    local,
+                    size: comp_size.max(size),
+                    crc,
+                    method,
+                },
+            );
         }
-        Ok(out)
+        Ok(Npz {
+            source,
+            label,
+            members,
+        })
+    }
+
+    /// Whether the archive has the member `key` (an array key or a file name).
+    pub fn contains(&self, key: &str) -> bool {
+        self.members.contains_key(key)
+    }
+
+    /// Member keys, sorted.
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.members.keys().map(String::as_str)
+    }
+
+    /// The bytes of member `key` (CRC-checked); `None` when there is no such member.
+    pub fn bytes(&self, key: &str) -> Result<Option<Vec<u8>>, Error> {
+        let Some(m) = self.members.get(key) else {
+            return Ok(None);
+        };
+        if m.method != 0 {
+            return Err(bad(
+                key,
+                format!(
+                    "compressed member (method {}); write the file with numpy.savez or \
+                     hitl_bags export, not savez_compressed",
+                    m.method
+                ),
+            ));
+        }
+        let io = |e: std::io::Error| bad(key, e.to_string());
+        let header = self
+            .source
+            .read(m.local, 30)
+            .map_err(io)?
+            .filter(|h| u32_at(h, 0) == Some(0x0403_4b50))
+            .ok_or_else(|| bad(key, "corrupt ZIP local header"))?;
+        let start = m.local
+            + 30
+            + u64::from(u16_at(&header, 26).unwrap_or(0))
+            + u64::from(u16_at(&header, 28).unwrap_or(0));
+        let size = usize::try_from(m.size).map_err(|_| bad(key, "member too large"))?;
+        let data = self
+            .source
+            .read(start, size)
+            .map_err(io)?
+            .ok_or_else(|| bad(key, "member data runs past the end of the file"))?;
+        if crc32fast::hash(&data) != m.crc {
+            return Err(bad(key, "CRC-32 mismatch (corrupt file)"));
+        }
+        Ok(Some(data))
+    }
+
+    /// The array `key` (stored as `key.npy`); `None` when there is no such member.
+    pub fn array(&self, key: &str) -> Result<Option<NpyArray>, Error> {
+        match self.bytes(key)? {
+            None => Ok(None),
+            Some(b) => parse_npy(&b).map(Some).map_err(|reason| bad(key, reason)),
+        }
+    }
+
+    /// What errors about the archive itself name (the file).
+    pub fn label(&self) -> &str {
+        &self.label
     }
 }
 
@@ -324,10 +437,15 @@ mod tests {
 
     #[test]
     fn empty_and_garbage_are_refused() {
-        assert!(Npz::parse(&[]).unwrap_err().to_string().contains("empty"));
-        assert!(Npz::parse(b"hello world, not a zip at all......")
+        assert!(Npz::from_bytes(Vec::new())
             .unwrap_err()
             .to_string()
-            .contains("end-of-central-directory"));
+            .contains("empty"));
+        assert!(
+            Npz::from_bytes(b"hello world, not a zip at all......".to_vec())
+                .unwrap_err()
+                .to_string()
+                .contains("end-of-central-directory")
+        );
     }
 }

@@ -464,3 +464,18 @@ fn cli_trains_refuses_and_falls_to_the_node() {
         assert!(String::from_utf8_lossy(&r.stderr).contains("feature `node`"));
     }
 }
+
+#[test]
+fn reads_a_numpy_savez_file() {
+    // Written by numpy.savez (unicode masks, ZIP64 local headers) plus attributes.json.
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/numpy_savez.npz");
+    let d = Dataset::load(&p, "coffee").unwrap();
+    assert_eq!(d.obs_keys, standard_obs_keys(1, 1));
+    assert_eq!((d.train.len(), d.valid.len()), (2, 1));
+    assert_eq!((d.train[1].name.as_str(), d.train[1].len), ("demo_1", 6));
+    assert_eq!(d.train[1].obs[2 * 17 + 12], -1.307_753_2_f32);
+    assert_eq!(d.valid[0].actions[6 * 7 + 6], -0.268_957_85_f32);
+    assert_eq!(d.sha256.len(), 64);
+    let e = Dataset::load(&p, "square").unwrap_err().to_string();
+    assert!(e.contains("env_name") && e.contains("coffee"), "{e}");
+}
