@@ -12,7 +12,7 @@ CDP `DeviceOrientation.setDeviceOrientationOverride`, link loss is CDP network e
 Checks, in order: the self-signed certificate is refused by a strict browser and the page is a
 secure context; a bad token gets 401, a wrong Origin 403, a second page 409 (and the page offers
 "Take over"); the status bar shows robot_0 and 1 waiting; a camera pixel matches the published
-image; nothing moves without the deadman; deadman + pads give >= 40 TwistStamped/s with the right
+image; nothing moves without the deadman; deadman + pads give >= 50 TwistStamped/s with the right
 axes, signs and scale; a tilt gives the right angular rate; release gives one zero within 150 ms
 and then silence; gripper and long-press done arrive; the laptop keys do the same as the pads; offline gives a zero within 150 ms and no
 late twist reaches DDS after the link returns; a grant change while held gives a zero and nothing
@@ -431,7 +431,8 @@ def test_deadman_pads_give_twists_and_release_one_zero(phone, peer):
     t1 = time.perf_counter()
     time.sleep(1.0)  # measure the rate over one second
     window = [m for t, m in rec.since(t1, "twist") if t < t1 + 1.0]
-    assert len(window) >= 40, f"{len(window)} twists/s"
+    print(f"twist rate while held: {len(window)}/s")
+    assert len(window) >= 50, f"{len(window)} twists/s"
     assert all(twist_values(m) == (MAX_V, 0.0, 0.0, 0.0, 0.0, 0.0) for m in window), window[:3]
     assert all(m.header.frame_id == "panda_link0" for m in window)
     # Left pad right: the robot's right (-y).
