@@ -1,5 +1,6 @@
 //! The node binary answers `--help` with its parameters and units, without DDS or a socket.
 //! (Also makes `cargo nextest run --no-run` build the binary the browser test drives.)
+#![cfg(feature = "node")]
 
 use std::process::Command;
 
