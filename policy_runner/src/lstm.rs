@@ -72,8 +72,6 @@ struct Cache {
     c: Vec<f32>,
     /// tanh of the cells, (T·B) × H.
     tc: Vec<f32>,
-    /// Hidden states, (T·B) × H.
-    h: Vec<f32>,
 }
 
 /// The recurrence over `t` steps of `b` rows with hidden size `h`.
@@ -168,14 +166,8 @@ impl CustomOp3 for LstmSeq {
                 c[o1..o1 + h].copy_from_slice(cp);
             }
         }
-        let out = hs.clone();
-        *self.cache.lock().unwrap_or_else(|e| e.into_inner()) = Some(Cache {
-            gates,
-            c,
-            tc,
-            h: hs,
-        });
-        Ok((CpuStorage::F32(out), Shape::from((t_len * b, h))))
+        *self.cache.lock().unwrap_or_else(|e| e.into_inner()) = Some(Cache { gates, c, tc });
+        Ok((CpuStorage::F32(hs), Shape::from((t_len * b, h))))
     }
 
     fn bwd(
@@ -183,8 +175,33 @@ impl CustomOp3 for LstmSeq {
         _xw: &Tensor,
         w_hh: &Tensor,
         _bias: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad_res: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        with_f32(res, |hs| {
+            with_f32(grad_res, |gy| self.backward(w_hh, hs, gy))
+        })??
+    }
+}
+
+/// Runs `f` on the values of `t`: borrowed when contiguous on the CPU, else copied.
+fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    {
+        let (st, l) = t.storage_and_layout();
+        if let (candle_core::Storage::Cpu(cpu), Some((a, b))) = (&*st, l.contiguous_offsets()) {
+            return Ok(f(&cpu.as_slice::<f32>()?[a..b]));
+        }
+    }
+    Ok(f(&t.flatten_all()?.to_vec1::<f32>()?))
+}
+
+impl LstmSeq {
+    /// Backpropagation through time from the hidden states `hs` and their gradient `gy`.
+    fn backward(
+        &self,
+        w_hh: &Tensor,
+        hs: &[f32],
+        gy: &[f32],
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (t_len, b, h) = (self.t, self.b, self.h);
         let cache = self
@@ -193,7 +210,6 @@ impl CustomOp3 for LstmSeq {
             .unwrap_or_else(|e| e.into_inner())
             .take()
             .ok_or_else(|| candle_core::Error::Msg("lstm: backward without forward".into()))?;
-        let gy = grad_res.flatten_all()?.to_vec1::<f32>()?;
         let w = w_hh.detach();
         let dev = Device::Cpu;
         let mut dg = vec![0.0f32; t_len * b * 4 * h];
@@ -227,8 +243,7 @@ impl CustomOp3 for LstmSeq {
         // dW_hh = Σ_{t ≥ 1} dG_tᵀ · h_{t−1}: one product over all steps.
         let dw = if t_len > 1 {
             let dgs = Tensor::from_slice(&dg[b * 4 * h..], ((t_len - 1) * b, 4 * h), &dev)?;
-            let hp =
-                Tensor::from_slice(&cache.h[..(t_len - 1) * b * h], ((t_len - 1) * b, h), &dev)?;
+            let hp = Tensor::from_slice(&hs[..(t_len - 1) * b * h], ((t_len - 1) * b, h), &dev)?;
             dgs.t()?.matmul(&hp)?
         } else {
             Tensor::zeros((4 * h, h), candle_core::DType::F32, &dev)?
