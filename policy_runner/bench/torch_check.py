@@ -41,6 +41,9 @@ def read_safetensors(path):
 def main():
     ckpt, data = sys.argv[1], sys.argv[2]
     meta = json.loads(Path(ckpt).with_suffix(".json").read_text())
+    if meta["train"].get("trim_idle_start"):
+        print("note: the run dropped leading idle samples (train.trim_idle_start); this script "
+              "keeps them, so the windows and the loss differ", file=sys.stderr)
     m = meta["model"]
     w = read_safetensors(ckpt)
     net = BcRnnGmm(m["obs_dim"], m["hidden"], m["layers"], m["modes"], m["action_dim"], m["min_std"])
