@@ -22,11 +22,30 @@
 
 use hitl_core::se3::Pose;
 use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
-use rapier3d::prelude::{QueryFilter, Ray};
+use rapier3d::prelude::{ColliderHandle, QueryFilter, Ray, RayIntersection};
 
 use crate::convert::vec_to_rapier;
 use crate::noise::Gaussian;
-use crate::world::{Owner, SimWorld};
+use crate::world::Owner;
+
+/// What a camera renders: the world itself ([`crate::world::SimWorld`]) or a copy of it taken
+/// between steps ([`crate::world::RenderScene`]), which another thread can render while the
+/// world steps on (issue 15: the control loop never waits for a camera).
+pub trait RayScene {
+    /// The hand's world pose (for hand-mounted cameras).
+    fn hand_pose(&self) -> Pose;
+    /// The hand link's index (a hand camera does not see the hand itself).
+    fn hand_link(&self) -> Option<usize>;
+    /// The first collider `ray` hits within `max_toi`, with the hit's normal.
+    fn cast_ray_and_get_normal<'a>(
+        &'a self,
+        ray: &Ray,
+        max_toi: f32,
+        filter: QueryFilter<'a>,
+    ) -> Option<(ColliderHandle, RayIntersection)>;
+    /// The colour of a collider.
+    fn rgba(&self, collider: ColliderHandle) -> [f64; 4];
+}
 
 /// Where a camera is mounted.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -148,7 +167,7 @@ fn to_u8(v: f64) -> u8 {
 
 impl CameraSpec {
     /// The optical frame's world pose in `world` now.
-    pub fn world_pose(&self, world: &SimWorld) -> Pose {
+    pub fn world_pose<S: RayScene + ?Sized>(&self, world: &S) -> Pose {
         match self.mount {
             CameraMount::World(p) => p,
             CameraMount::Hand(p) => world.hand_pose() * p,
@@ -171,9 +190,14 @@ impl CameraSpec {
         )
     }
 
-    fn cast(&self, world: &SimWorld, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
+    fn cast<S: RayScene + ?Sized>(
+        &self,
+        world: &S,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+    ) -> Option<Hit> {
         let hand = match self.mount {
-            CameraMount::Hand(_) => world.panda().model.link_id(hitl_core::panda::HAND_LINK),
+            CameraMount::Hand(_) => world.hand_link(),
             CameraMount::World(_) => None,
         };
         let pred = move |_h, c: &rapier3d::prelude::Collider| {
@@ -181,11 +205,7 @@ impl CameraSpec {
         };
         let filter = QueryFilter::default().predicate(&pred);
         let ray = Ray::new(vec_to_rapier(&origin.coords), vec_to_rapier(dir));
-        let (h, hit) =
-            world
-                .physics()
-                .cast_ray_and_get_normal(&ray, self.max_range_m as f32, true, filter)?;
-        let c = &world.physics().colliders[h];
+        let (h, hit) = world.cast_ray_and_get_normal(&ray, self.max_range_m as f32, filter)?;
         Some(Hit {
             toi: f64::from(hit.time_of_impact),
             normal: Vector3::new(
@@ -193,15 +213,15 @@ impl CameraSpec {
                 f64::from(hit.normal.y),
                 f64::from(hit.normal.z),
             ),
-            rgba: world.collider_rgba(c),
+            rgba: world.rgba(h),
         })
     }
 
     /// Renders the point cloud, points expressed in `frame` (a pose in the world, e.g. the
     /// robot base), with depth noise drawn from a stream seeded by `noise_seed`.
-    pub fn render_cloud(
+    pub fn render_cloud<S: RayScene + ?Sized>(
         &self,
-        world: &SimWorld,
+        world: &S,
         frame: &Pose,
         noise: &DepthNoise,
         noise_seed: u64,
@@ -250,7 +270,7 @@ impl CameraSpec {
     }
 
     /// Renders a shaded RGB image.
-    pub fn render_rgb(&self, world: &SimWorld) -> RgbImage {
+    pub fn render_rgb<S: RayScene + ?Sized>(&self, world: &S) -> RgbImage {
         const BACKGROUND: [f64; 3] = [0.32, 0.34, 0.38];
         let light = Vector3::new(-0.3, 0.2, -1.0).normalize();
         let cam = self.world_pose(world);

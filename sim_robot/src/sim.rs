@@ -509,6 +509,38 @@ impl Simulator {
         )
     }
 
+    /// What [`Self::render_front_cloud`] renders, copied out so that it can be rendered on
+    /// another thread while the simulation steps on (the same cloud, noise seed included).
+    pub fn front_cloud_job(&self) -> CameraJob {
+        CameraJob {
+            camera: self.config.front_cloud_camera,
+            scene: self.world.render_scene(),
+            cloud: Some((
+                *self.world.robot_base(),
+                self.config.depth_noise,
+                self.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ self.step,
+            )),
+        }
+    }
+
+    /// What [`Self::render_front_image`] renders, copied out (see [`Self::front_cloud_job`]).
+    pub fn front_image_job(&self) -> CameraJob {
+        CameraJob {
+            camera: self.config.front_image_camera,
+            scene: self.world.render_scene(),
+            cloud: None,
+        }
+    }
+
+    /// What [`Self::render_wrist_image`] renders, copied out (see [`Self::front_cloud_job`]).
+    pub fn wrist_image_job(&self) -> CameraJob {
+        CameraJob {
+            camera: self.config.wrist_image_camera,
+            scene: self.world.render_scene(),
+            cloud: None,
+        }
+    }
+
     /// The front RGB image.
     pub fn render_front_image(&self) -> RgbImage {
         self.config.front_image_camera.render_rgb(&self.world)
@@ -517,6 +549,31 @@ impl Simulator {
     /// The wrist RGB image.
     pub fn render_wrist_image(&self) -> RgbImage {
         self.config.wrist_image_camera.render_rgb(&self.world)
+    }
+}
+
+/// A camera frame to render, with a copy of the scene as it was at one step (see
+/// [`Simulator::front_cloud_job`]); `Send`, so a camera thread can render it.
+#[derive(Clone)]
+pub struct CameraJob {
+    camera: CameraSpec,
+    scene: crate::world::RenderScene,
+    /// For a cloud: its frame, noise and noise seed.
+    cloud: Option<(Pose, DepthNoise, u64)>,
+}
+
+impl CameraJob {
+    /// Renders the point cloud (a cloud job).
+    pub fn render_cloud(&self) -> PointCloud {
+        let (frame, noise, seed) =
+            self.cloud
+                .unwrap_or((Pose::identity(), DepthNoise::default(), 0));
+        self.camera.render_cloud(&self.scene, &frame, &noise, seed)
+    }
+
+    /// Renders the RGB image.
+    pub fn render_rgb(&self) -> RgbImage {
+        self.camera.render_rgb(&self.scene)
     }
 }
 

@@ -232,6 +232,97 @@ pub struct MotionOutcome {
     pub released: Option<usize>,
 }
 
+/// A copy of what the cameras see — the colliders, their bodies, the broad phase, their
+/// colours and the hand's pose — taken between two steps, so that a camera can be rendered
+/// on another thread while the world steps on (issue 15). A few dozen colliders: cheap to copy.
+#[derive(Clone)]
+pub struct RenderScene {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    broad_phase: BroadPhaseBvh,
+    hand_pose: Pose,
+    hand_link: Option<usize>,
+    object_rgba: Vec<[f64; 4]>,
+    object_link_rgba: Vec<Vec<[f64; 4]>>,
+    table_rgba: [f64; 4],
+}
+
+fn owner_rgba(
+    owner: Option<Owner>,
+    objects: &[[f64; 4]],
+    links: &[Vec<[f64; 4]>],
+    table: [f64; 4],
+) -> [f64; 4] {
+    match owner {
+        Some(Owner::Object(i)) => objects[i],
+        Some(Owner::Table) => table,
+        Some(Owner::RobotLink(_)) => [0.85, 0.85, 0.87, 1.0],
+        Some(Owner::ObjectLink { object, joint }) => links[object][joint],
+        None => [0.5, 0.5, 0.5, 1.0],
+    }
+}
+
+impl crate::render::RayScene for RenderScene {
+    fn hand_pose(&self) -> Pose {
+        self.hand_pose
+    }
+
+    fn hand_link(&self) -> Option<usize> {
+        self.hand_link
+    }
+
+    fn cast_ray_and_get_normal<'a>(
+        &'a self,
+        ray: &Ray,
+        max_toi: f32,
+        filter: QueryFilter<'a>,
+    ) -> Option<(ColliderHandle, RayIntersection)> {
+        self.broad_phase
+            .as_query_pipeline(
+                &query::DefaultQueryDispatcher,
+                &self.bodies,
+                &self.colliders,
+                filter,
+            )
+            .cast_ray_and_get_normal(ray, max_toi, true)
+    }
+
+    fn rgba(&self, collider: ColliderHandle) -> [f64; 4] {
+        owner_rgba(
+            self.colliders
+                .get(collider)
+                .and_then(|c| Owner::decode(c.user_data)),
+            &self.object_rgba,
+            &self.object_link_rgba,
+            self.table_rgba,
+        )
+    }
+}
+
+impl crate::render::RayScene for SimWorld {
+    fn hand_pose(&self) -> Pose {
+        SimWorld::hand_pose(self)
+    }
+
+    fn hand_link(&self) -> Option<usize> {
+        self.panda.model.link_id(panda::HAND_LINK)
+    }
+
+    fn cast_ray_and_get_normal<'a>(
+        &'a self,
+        ray: &Ray,
+        max_toi: f32,
+        filter: QueryFilter<'a>,
+    ) -> Option<(ColliderHandle, RayIntersection)> {
+        self.physics
+            .cast_ray_and_get_normal(ray, max_toi, true, filter)
+    }
+
+    fn rgba(&self, collider: ColliderHandle) -> [f64; 4] {
+        self.collider_rgba(&self.physics.colliders[collider])
+    }
+}
+
 /// The simulated scene.
 pub struct SimWorld {
     physics: PhysicsWorld,
@@ -733,6 +824,24 @@ impl SimWorld {
     /// The rapier world (read-only: queries, rendering).
     pub fn physics(&self) -> &PhysicsWorld {
         &self.physics
+    }
+
+    /// A copy of what the cameras see now (see [`RenderScene`]).
+    pub fn render_scene(&self) -> RenderScene {
+        RenderScene {
+            bodies: self.physics.bodies.clone(),
+            colliders: self.physics.colliders.clone(),
+            broad_phase: self.physics.broad_phase.clone(),
+            hand_pose: self.hand_pose(),
+            hand_link: self.panda.model.link_id(panda::HAND_LINK),
+            object_rgba: self.objects.iter().map(|o| o.rgba).collect(),
+            object_link_rgba: self
+                .objects
+                .iter()
+                .map(|o| o.links.iter().map(|l| l.rgba).collect())
+                .collect(),
+            table_rgba: self.table_rgba,
+        }
     }
 
     /// Colour of a collider (the robot is light grey).

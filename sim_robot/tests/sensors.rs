@@ -180,3 +180,52 @@ fn reset_samples_the_task_regions_by_seed() {
     let x = s.world().object_pose(nut).translation.x;
     assert!((-0.115..=-0.11).contains(&x), "{x}");
 }
+
+/// Issue 15: the node renders its cameras on their own threads from a copy of the scene taken at
+/// the step they are due (`Simulator::*_job`), so the control loop never waits for them. The
+/// copy renders exactly what the world renders at that step, and keeps doing so while the world
+/// steps on.
+#[test]
+fn camera_jobs_render_exactly_what_the_world_renders_at_their_step() {
+    let mut s = Simulator::builtin(small_cloud_config(), "square", 5, NoiseLevel::None).unwrap();
+    for _ in 0..3 {
+        s.step();
+    }
+    let cloud = s.front_cloud_job();
+    let front = s.front_image_job();
+    let wrist = s.wrist_image_job();
+    let (want_cloud, want_front, want_wrist) = (
+        s.render_front_cloud(),
+        s.render_front_image(),
+        s.render_wrist_image(),
+    );
+    // The world moves on (the arm to another configuration) before the jobs are rendered.
+    let mut q: Vec<f64> = s.joint_state().position[..7].to_vec();
+    q[0] += 0.3;
+    q[3] += 0.2;
+    let _ = s.command_joint_positions(&q);
+    for _ in 0..20 {
+        s.step();
+    }
+    assert_ne!(
+        s.render_wrist_image().data,
+        want_wrist.data,
+        "the hand moved"
+    );
+    let job_cloud = std::thread::spawn(move || cloud.render_cloud())
+        .join()
+        .unwrap();
+    assert_eq!(job_cloud.width, want_cloud.width);
+    assert_eq!(job_cloud.colors, want_cloud.colors);
+    // NaN (no return) compares unequal: compare the bits.
+    let bits = |c: &sim_robot::render::PointCloud| -> Vec<[u32; 3]> {
+        c.points
+            .iter()
+            .map(|p| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()])
+            .collect()
+    };
+    assert_eq!(bits(&job_cloud), bits(&want_cloud));
+    assert!(job_cloud.valid_count() > 0);
+    assert_eq!(front.render_rgb().data, want_front.data);
+    assert_eq!(wrist.render_rgb().data, want_wrist.data);
+}

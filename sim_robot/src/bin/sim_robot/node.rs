@@ -147,6 +147,59 @@ impl<M: serde::Serialize> CameraTopic<M> {
     }
 }
 
+/// A camera rendered on its own thread (issue 15): the control loop hands it a copy of the
+/// scene at the step the camera is due and publishes the finished message at a later step;
+/// `joint_states` never waits for a render. A frame that falls due while the previous one is
+/// still being rendered is skipped (counted), never queued.
+struct CameraWorker<M> {
+    jobs: std::sync::mpsc::Sender<(sim_robot::sim::CameraJob, Time)>,
+    frames: std::sync::mpsc::Receiver<M>,
+    busy: bool,
+    skipped: u64,
+}
+
+impl<M: Send + 'static> CameraWorker<M> {
+    fn spawn(
+        name: &str,
+        render: impl Fn(&sim_robot::sim::CameraJob, Time) -> M + Send + 'static,
+    ) -> Result<Self> {
+        let (jobs, job_rx) = std::sync::mpsc::channel::<(sim_robot::sim::CameraJob, Time)>();
+        let (frame_tx, frames) = std::sync::mpsc::channel();
+        std::thread::Builder::new()
+            .name(name.to_owned())
+            .spawn(move || {
+                for (job, stamp) in job_rx {
+                    if frame_tx.send(render(&job, stamp)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .with_context(|| format!("starting the {name} thread"))?;
+        Ok(Self {
+            jobs,
+            frames,
+            busy: false,
+            skipped: 0,
+        })
+    }
+
+    /// Hands a due frame to the thread, or skips it while the previous one renders.
+    fn submit(&mut self, job: impl FnOnce() -> sim_robot::sim::CameraJob, stamp: &Time) {
+        if self.busy {
+            self.skipped += 1;
+        } else if self.jobs.send((job(), stamp.clone())).is_ok() {
+            self.busy = true;
+        }
+    }
+
+    /// A finished frame, if any.
+    fn finished(&mut self) -> Option<M> {
+        let m = self.frames.try_recv().ok()?;
+        self.busy = false;
+        Some(m)
+    }
+}
+
 struct Io {
     joint_states: Publisher<sensor_msgs::JointState>,
     ee_pose: Publisher<geometry_msgs::PoseStamped>,
@@ -360,6 +413,23 @@ fn run() -> Result<ExitCode> {
         sim.config().substeps
     );
 
+    let cloud_frame = base_frame.clone();
+    let mut points_worker = CameraWorker::spawn("camera_points", move |job, stamp| {
+        conv::cloud_msg(&job.render_cloud(), conv::header(stamp, &cloud_frame))
+    })?;
+    let mut front_worker = CameraWorker::spawn("camera_front", |job, stamp| {
+        conv::image_msg(
+            &job.render_rgb(),
+            conv::header(stamp, "front_camera_optical_frame"),
+        )
+    })?;
+    let mut wrist_worker = CameraWorker::spawn("camera_wrist", |job, stamp| {
+        conv::image_msg(
+            &job.render_rgb(),
+            conv::header(stamp, "wrist_camera_optical_frame"),
+        )
+    })?;
+
     let period_s = sim.config().control_period_s();
     // Simulated time since the node started (monotonic across resets; /clock and stamps).
     let mut clock_s = 0.0;
@@ -444,26 +514,23 @@ fn run() -> Result<ExitCode> {
         // at 0 on every reset, and scheduled on it the cameras fell silent after a reset until
         // the new episode was as old as the previous one (regression: dds_node's reset check).
         let t = clock_s;
+        if let Some(m) = points_worker.finished() {
+            let _ = io.points.publisher.publish(m);
+        }
+        if let Some(m) = front_worker.finished() {
+            let _ = io.front_image.publisher.publish(m);
+        }
+        if let Some(m) = wrist_worker.finished() {
+            let _ = io.wrist_image.publisher.publish(m);
+        }
         if io.points.due(&node, t) {
-            let cloud = sim.render_front_cloud();
-            let _ = io
-                .points
-                .publisher
-                .publish(conv::cloud_msg(&cloud, hdr(&base_frame)));
+            points_worker.submit(|| sim.front_cloud_job(), &stamp);
         }
         if io.front_image.due(&node, t) {
-            let img = sim.render_front_image();
-            let _ = io
-                .front_image
-                .publisher
-                .publish(conv::image_msg(&img, hdr("front_camera_optical_frame")));
+            front_worker.submit(|| sim.front_image_job(), &stamp);
         }
         if io.wrist_image.due(&node, t) {
-            let img = sim.render_wrist_image();
-            let _ = io
-                .wrist_image
-                .publisher
-                .publish(conv::image_msg(&img, hdr("wrist_camera_optical_frame")));
+            wrist_worker.submit(|| sim.wrist_image_job(), &stamp);
         }
 
         // Pacing: simulated time runs time_scale times as fast as the wall clock.
@@ -481,7 +548,13 @@ fn run() -> Result<ExitCode> {
             anchor = (Instant::now(), clock_s);
         }
     }
-    log::info!("{} stopping", config.fully_qualified_name());
+    log::info!(
+        "{} stopping (camera frames skipped while the previous one rendered: points {}, front {}, wrist {})",
+        config.fully_qualified_name(),
+        points_worker.skipped,
+        front_worker.skipped,
+        wrist_worker.skipped
+    );
     Ok(ExitCode::SUCCESS)
 }
 

@@ -433,6 +433,8 @@ struct Gate {
     demos_completed: u32,
     next_tick_s: f64,
     next_heartbeat_s: f64,
+    /// When the loop last ran (gate clock, s): a long gap is a stalled host (issue 15).
+    last_spin_s: f64,
 }
 
 /// A header stamp in seconds.
@@ -1517,6 +1519,21 @@ impl Gate {
 
     fn spin_once(&mut self) {
         let now = self.now_s();
+        let (joints_at_s, stalled) = silence_after_stall(
+            self.sensed.joints_at_s,
+            self.last_spin_s,
+            now,
+            self.robot_lost_timeout_s,
+        );
+        if stalled {
+            log::warn!(
+                "this loop did not run for {:.3} s (the host stalled?): joint_states silence \
+                 during it is not counted against the robot",
+                now - self.last_spin_s
+            );
+        }
+        self.sensed.joints_at_s = joints_at_s;
+        self.last_spin_s = now;
         self.poll_action();
         self.poll_services(now);
         self.poll_sensors(now);
@@ -1590,6 +1607,7 @@ fn run() -> Result<ExitCode> {
         demos_completed: 0,
         next_tick_s: f64::NEG_INFINITY,
         next_heartbeat_s: f64::NEG_INFINITY,
+        last_spin_s: f64::NEG_INFINITY,
         node,
     };
     log::info!(
@@ -1624,8 +1642,54 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// The lost-robot rule's clock after a gap in the gate's own loop (issue 15). When the loop
+/// did not run for more than half of `timeout_s` (since `last_spin_s`), the host stalled: the
+/// gate was not scheduled either, and a simulator starved with it published nothing; that
+/// silence is the host's, not the robot's. The last `joint_states` time is moved forward by the
+/// gap (never past `now`), so the robot gets the whole timeout once the host runs again; a dead
+/// robot still goes LOST `timeout_s` after the stall. Returns the new time and whether it moved.
+fn silence_after_stall(
+    joints_at_s: Option<f64>,
+    last_spin_s: f64,
+    now: f64,
+    timeout_s: f64,
+) -> (Option<f64>, bool) {
+    let gap = now - last_spin_s;
+    match joints_at_s {
+        Some(t) if last_spin_s.is_finite() && gap > 0.5 * timeout_s => {
+            (Some((t + gap).min(now)), true)
+        }
+        other => (other, false),
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    /// Issue 15: a stalled host (every process starved for 1 s, so no joint_states) is not a
+    /// lost robot; a robot that stays silent after the stall still is.
+    #[test]
+    fn a_stalled_host_is_not_a_lost_robot() {
+        let timeout = 0.5;
+        // joint_states at 10.0 s, the loop ran at 10.01 s, then nothing until 11.01 s.
+        let (t, stalled) = silence_after_stall(Some(10.0), 10.01, 11.01, timeout);
+        assert!(stalled);
+        let t = t.unwrap();
+        assert!(11.01 - t <= timeout, "not lost right after the stall: {t}");
+        // Still silent `timeout` after the stall (the loop running normally): lost.
+        let (t2, stalled) = silence_after_stall(Some(t), 11.51, 11.52, timeout);
+        assert!(!stalled);
+        assert!(11.52 - t2.unwrap() > timeout);
+        // A normal loop changes nothing.
+        assert_eq!(
+            silence_after_stall(Some(10.0), 10.3, 10.31, timeout),
+            (Some(10.0), false)
+        );
+        assert_eq!(
+            silence_after_stall(None, 10.0, 12.0, timeout),
+            (None, false)
+        );
+    }
+
     use super::*;
     use hitl_ros::config::{self, Startup};
 

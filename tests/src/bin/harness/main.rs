@@ -614,6 +614,17 @@ fn supervise(o: &Options, sup: &mut Supervisor, state: &RefCell<State>) {
     }
 }
 
+/// Robot `i`'s episodes lost to the system since its last other outcome.
+fn lost_in_a_row(records: &[EpisodeRecord], i: u32) -> u32 {
+    let n = records
+        .iter()
+        .rev()
+        .filter(|r| r.robot == i)
+        .take_while(|r| r.outcome.is_system_failure())
+        .count();
+    u32::try_from(n).unwrap_or(u32::MAX)
+}
+
 /// Marks a (re)started recorder ready once its log says it is up (one `… up: robot` line per
 /// start).
 fn watch_recorders(sup: &Supervisor, state: &RefCell<State>) {
@@ -811,6 +822,20 @@ async fn robot_episodes(
     while more(k) {
         if stopped() {
             return;
+        }
+        // Issue 15: after episodes lost to the system (ROBOT_LOST on a starved host), wait
+        // before the next goal, 1 s doubling to 16 s, instead of spending the robot's
+        // remaining goals in a burst.
+        let lost = lost_in_a_row(&state.borrow().records, i);
+        if lost > 0 {
+            let wait = Instant::now();
+            let backoff = Duration::from_secs(1 << (lost - 1).min(4));
+            while wait.elapsed() < backoff {
+                if stopped() {
+                    return;
+                }
+                smol::Timer::after(Duration::from_millis(100)).await;
+            }
         }
         // After a gate restart, wait for its action server again.
         while !action_ready(client, node) {
