@@ -36,6 +36,36 @@ pub struct Demo {
     pub actions: Vec<f32>,
 }
 
+/// A leading sample whose end-effector action is below this in every one of its six components
+/// (exported units: 1e-3 of 0.05 m and of 0.5 rad per step) and whose gripper equals the first
+/// sample's is idle (see [`Demo::trim_idle_start`]).
+pub const IDLE_ACTION: f32 = 1e-3;
+
+impl Demo {
+    /// Drops the leading idle samples ([`IDLE_ACTION`]): the operator's reaction time after the
+    /// hand-off, when the arm waits at the state the policy starts from. Kept, they teach a
+    /// policy whose LSTM restarts every `seq_len` steps (robomimic's deployment) to wait at
+    /// that state for ever. Keeps at least two samples; returns how many were dropped.
+    pub fn trim_idle_start(&mut self) -> usize {
+        if self.len < 3 {
+            return 0;
+        }
+        let obs_dim = self.obs.len() / self.len;
+        let gripper0 = self.actions[ACTION_DIM - 1];
+        let idle = (0..self.len - 2)
+            .take_while(|&t| {
+                let a = &self.actions[t * ACTION_DIM..(t + 1) * ACTION_DIM];
+                a[..ACTION_DIM - 1].iter().all(|x| x.abs() < IDLE_ACTION)
+                    && a[ACTION_DIM - 1] == gripper0
+            })
+            .count();
+        self.obs.drain(..idle * obs_dim);
+        self.actions.drain(..idle * ACTION_DIM);
+        self.len -= idle;
+        idle
+    }
+}
+
 /// A loaded, checked training data file.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -290,6 +320,15 @@ impl Dataset {
     pub fn obs_dim(&self) -> usize {
         self.obs_keys.iter().map(|k| k.dim).sum()
     }
+
+    /// [`Demo::trim_idle_start`] on every demo (train and valid); returns the samples dropped.
+    pub fn trim_idle_starts(&mut self) -> usize {
+        self.train
+            .iter_mut()
+            .chain(self.valid.iter_mut())
+            .map(Demo::trim_idle_start)
+            .sum()
+    }
 }
 
 fn check_finite(member: &str, v: &[f64], dim: usize) -> Result<(), Error> {
@@ -372,6 +411,41 @@ pub fn make_batch(demos: &[Demo], windows: &[Window], seq_len: usize, obs_dim: u
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn idle_start_is_trimmed_to_the_first_motion_or_gripper_change() {
+        let still = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let down = [0.0, 0.0, -0.2, 0.0, 0.0, 0.0, 1.0];
+        let mut d = Demo {
+            name: "demo_0".into(),
+            len: 5,
+            obs: (0..10).map(|x| x as f32).collect(),
+            actions: [still, still, down, still, down].concat(),
+        };
+        assert_eq!(d.trim_idle_start(), 2);
+        assert_eq!((d.len, d.obs.len(), d.actions.len()), (3, 6, 21));
+        assert_eq!(d.obs[0], 4.0, "the observations move with their actions");
+        assert_eq!(d.actions[..7], down);
+        // A gripper change is not idle (the still sample before it is); a demo that never
+        // moves keeps two samples.
+        let open = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
+        let mut g = Demo {
+            name: "demo_1".into(),
+            len: 4,
+            obs: vec![0.0; 4],
+            actions: [still, open, open, open].concat(),
+        };
+        assert_eq!(g.trim_idle_start(), 1);
+        assert_eq!(g.actions[..7], open);
+        let mut idle = Demo {
+            name: "demo_2".into(),
+            len: 4,
+            obs: vec![0.0; 4],
+            actions: [still, still, still, still].concat(),
+        };
+        assert_eq!(idle.trim_idle_start(), 2);
+        assert_eq!(idle.len, 2);
+    }
 
     #[test]
     fn windows_pad_with_the_last_frame() {

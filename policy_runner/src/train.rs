@@ -40,6 +40,9 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// CPU threads (candle's and rayon's).
     pub threads: usize,
+    /// Whether the demos' leading idle samples were dropped ([`crate::data::Demo::trim_idle_start`]).
+    #[serde(default)]
+    pub trim_idle_start: bool,
 }
 
 impl TrainConfig {
@@ -57,6 +60,7 @@ impl TrainConfig {
             ckpt_every: 500,
             log_every: 100,
             threads: 1,
+            trim_idle_start: false,
         }
     }
 

@@ -28,6 +28,9 @@ struct Cli {
 enum Command {
     /// Train robomimic's BC-RNN-GMM on the .npz that `hitl_bags export` writes.
     Train(TrainArgs),
+    /// Replay demos through a checkpoint as it is deployed (LSTM reset every seq_len steps,
+    /// sampled mixture component) and report its action error against the demos' actions.
+    Eval(EvalArgs),
 }
 
 #[derive(Args)]
@@ -77,6 +80,87 @@ struct TrainArgs {
     /// Training window length and deployment reset period.
     #[arg(long, default_value_t = 10)]
     seq_len: usize,
+    /// Keep each demo's leading idle samples (the operator's reaction time after the hand-off,
+    /// no motion and no gripper change); by default they are dropped, since a policy whose
+    /// LSTM restarts every seq_len steps learns from them to wait at its start state.
+    #[arg(long)]
+    keep_idle_start: bool,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// The demos (`hitl_bags export ... -o DEMOS.npz`).
+    #[arg(long)]
+    data: PathBuf,
+    /// The checkpoint (`.safetensors` with its `.json` sidecar).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Which demos: `valid` (mask/valid) or `train` (mask/train).
+    #[arg(long, default_value = "valid")]
+    split: String,
+    /// Seed of the component draws.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Open-loop replay: every demo from its first step, each observation from the demo (not from
+/// the policy's own actions), so the error says how well the policy imitates, not how it
+/// recovers. Leading idle samples are dropped as the training run dropped them.
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    let mut policy = policy_runner::Policy::load(&a.checkpoint)
+        .with_context(|| format!("checkpoint {}", a.checkpoint.display()))?;
+    let meta = policy.meta().clone();
+    let mut data = Dataset::load(&a.data, &meta.task)
+        .with_context(|| format!("refusing the data {}", a.data.display()))?;
+    if meta.train.trim_idle_start {
+        data.trim_idle_starts();
+    }
+    meta.check_obs_keys(&data.obs_keys).with_context(|| {
+        format!(
+            "{} does not fit {}",
+            a.checkpoint.display(),
+            a.data.display()
+        )
+    })?;
+    let demos = match a.split.as_str() {
+        "valid" => &data.valid,
+        "train" => &data.train,
+        other => anyhow::bail!("--split {other}: one of valid, train"),
+    };
+    anyhow::ensure!(!demos.is_empty(), "--split {}: no demos", a.split);
+    policy.set_seed(a.seed);
+    let d = data.obs_dim();
+    let mut abs = [0.0f64; policy_runner::ACTION_DIM];
+    let mut n = 0usize;
+    for demo in demos {
+        policy.reset();
+        for t in 0..demo.len {
+            let act = policy.act(&demo.obs[t * d..(t + 1) * d])?;
+            for (j, e) in abs.iter_mut().enumerate() {
+                *e += f64::from((act[j] - demo.actions[t * 7 + j]).abs());
+            }
+            n += 1;
+        }
+    }
+    let mae: Vec<f64> = abs.iter().map(|e| e / n as f64).collect();
+    eprintln!(
+        "policy_runner eval: {} {} demos, {n} steps; mean |action error| per dim (x y z rx ry rz gripper): {}",
+        demos.len(),
+        a.split,
+        mae.iter().map(|e| format!("{e:.4}")).collect::<Vec<_>>().join(" ")
+    );
+    println!(
+        "{}",
+        serde_json::json!({
+            "checkpoint": a.checkpoint.display().to_string(),
+            "step": meta.step,
+            "split": a.split,
+            "demos": demos.len(),
+            "steps": n,
+            "action_mae": mae,
+        })
+    );
+    Ok(())
 }
 
 fn train(a: TrainArgs) -> anyhow::Result<()> {
@@ -90,8 +174,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         .num_threads(threads)
         .build_global()
         .ok();
-    let data = Dataset::load(&a.data, &a.task)
+    let mut data = Dataset::load(&a.data, &a.task)
         .with_context(|| format!("refusing the training data {}", a.data.display()))?;
+    if !a.keep_idle_start {
+        let dropped = data.trim_idle_starts();
+        eprintln!("policy_runner train: dropped {dropped} leading idle samples (--keep-idle-start keeps them)");
+    }
     let mut tc = TrainConfig::new(a.seed);
     tc.steps = a.steps;
     tc.batch = a.batch;
@@ -99,6 +187,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     tc.ckpt_every = a.ckpt_every;
     tc.log_every = a.log_every;
     tc.threads = threads;
+    tc.trim_idle_start = !a.keep_idle_start;
     let commit = git_commit(&std::env::current_dir().unwrap_or_default());
     let mut trainer = match &a.resume {
         Some(ck) => Trainer::resume(data, ck, tc, commit)
@@ -171,7 +260,7 @@ fn run_node(_args: Vec<String>) -> ! {
     std::process::exit(2)
 }
 
-const SUBCOMMANDS: [&str; 4] = ["train", "help", "--help", "-h"];
+const SUBCOMMANDS: [&str; 5] = ["train", "eval", "help", "--help", "-h"];
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -181,5 +270,6 @@ fn main() -> anyhow::Result<()> {
     }
     match Cli::parse().command {
         Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
     }
 }
