@@ -130,8 +130,10 @@ def colcon(ws: Path, *args: str, timeout_s: float) -> subprocess.CompletedProces
     env = dict(os.environ)
     env["CARGO_NET_OFFLINE"] = "true"  # the test runs in a namespace without network
     env.setdefault("COLCON_HOME", str(ws / ".colcon_home"))
+    # scripts/colcon is colcon with asyncio's 64 KiB line limit raised: this workspace's one-line
+    # `cargo metadata` is larger, and plain colcon then fails on the first Rust package.
     return subprocess.run(
-        [sys.executable, "-m", "colcon", *args],
+        [sys.executable, str(REPO / "scripts" / "colcon"), *args],
         cwd=ws, env=env, capture_output=True, text=True, timeout=timeout_s,
     )
 
