@@ -58,9 +58,9 @@ fn start(test: &str, args: &[&str]) -> (NodeProcess, PathBuf) {
     let out_s = out.display().to_string();
     let bins_s = bin_dir().display().to_string();
     let mut all: Vec<&str> = args.to_vec();
-    // No clouds: the simulator renders a 640x480 cloud in its control loop while someone
-    // subscribes, which in a debug build stalls joint_states past the gate's lost-robot
-    // timeout (issue 15's load finding, tests/README.md); these tests are about the bags.
+    // No clouds: a 4.9 MB cloud at 2 Hz to a reliable recorder keeps the simulator's send
+    // windows full and can stall joint_states past the gate's lost-robot timeout on a loaded
+    // host (issue 15's load study, tests/README.md); these tests are about the bags.
     all.extend_from_slice(&[
         "--record",
         "--node-arg",
