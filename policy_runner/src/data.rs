@@ -43,9 +43,9 @@ pub const IDLE_ACTION: f32 = 1e-3;
 
 impl Demo {
     /// Drops the leading idle samples ([`IDLE_ACTION`]): the operator's reaction time after the
-    /// hand-off, when the arm waits at the state the policy starts from. Kept, they teach a
-    /// policy whose LSTM restarts every `seq_len` steps (robomimic's deployment) to wait at
-    /// that state for ever. Keeps at least two samples; returns how many were dropped.
+    /// hand-off, when the arm waits at the state the policy starts from (`policy_runner train
+    /// --trim-idle-start`; measured worse on Square, see the README). Keeps at least two
+    /// samples; returns how many were dropped.
     pub fn trim_idle_start(&mut self) -> usize {
         if self.len < 3 {
             return 0;

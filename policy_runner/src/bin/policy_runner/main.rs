@@ -80,11 +80,11 @@ struct TrainArgs {
     /// Training window length and deployment reset period.
     #[arg(long, default_value_t = 10)]
     seq_len: usize,
-    /// Keep each demo's leading idle samples (the operator's reaction time after the hand-off,
-    /// no motion and no gripper change); by default they are dropped, since a policy whose
-    /// LSTM restarts every seq_len steps learns from them to wait at its start state.
+    /// Drop each demo's leading idle samples (the operator's reaction time after the
+    /// hand-off: no motion, no gripper change). Off by default: on Square it made the policy
+    /// worse (policy_runner/README.md).
     #[arg(long)]
-    keep_idle_start: bool,
+    trim_idle_start: bool,
 }
 
 #[derive(Args)]
@@ -176,9 +176,11 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         .ok();
     let mut data = Dataset::load(&a.data, &a.task)
         .with_context(|| format!("refusing the training data {}", a.data.display()))?;
-    if !a.keep_idle_start {
+    if a.trim_idle_start {
         let dropped = data.trim_idle_starts();
-        eprintln!("policy_runner train: dropped {dropped} leading idle samples (--keep-idle-start keeps them)");
+        eprintln!(
+            "policy_runner train: dropped {dropped} leading idle samples (--trim-idle-start)"
+        );
     }
     let mut tc = TrainConfig::new(a.seed);
     tc.steps = a.steps;
@@ -187,7 +189,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     tc.ckpt_every = a.ckpt_every;
     tc.log_every = a.log_every;
     tc.threads = threads;
-    tc.trim_idle_start = !a.keep_idle_start;
+    tc.trim_idle_start = a.trim_idle_start;
     let commit = git_commit(&std::env::current_dir().unwrap_or_default());
     let mut trainer = match &a.resume {
         Some(ck) => Trainer::resume(data, ck, tc, commit)

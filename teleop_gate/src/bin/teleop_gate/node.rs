@@ -617,7 +617,7 @@ impl Gate {
             .map_err(|e| format!("malformed goal: {e}"))?;
         let mode = conv::mode_from_msg(goal.mode).ok_or_else(|| {
             format!(
-                "unknown mode {} (HUMAN=0, POLICY=1, FULL_TELEOP=2)",
+                "unknown mode {} (HUMAN=0, POLICY=1, FULL_TELEOP=2, FULL_POLICY=3)",
                 goal.mode
             )
         })?;
