@@ -57,6 +57,9 @@ fn spec() -> NodeSpec {
             .range_i64(0, i64::from(u32::MAX))
             .read_only()
             .describe("seed of the mixture-component sampling (robomimic samples the GMM's component at deployment)"),
+        ParamDecl::string("component", "sample")
+            .read_only()
+            .describe("which GMM component acts: sample (robomimic's deployment: drawn by the mixture weights, scale 1e-4) or most_likely (the heaviest component's mean)"),
         ParamDecl::double("control_rate_hz", 20.0)
             .units("Hz")
             .range_f64(1.0, 1000.0)
@@ -190,6 +193,11 @@ fn run() -> Result<ExitCode> {
     let task = p.str("task")?.to_string();
     let seed = u64::try_from(p.i64("seed")?)?;
     let rate_hz = p.f64("control_rate_hz")?;
+    let most_likely = match p.str("component")? {
+        "sample" => false,
+        "most_likely" => true,
+        other => bail!("parameter component = {other:?}: one of sample, most_likely"),
+    };
     let frame = p.str("base_frame_id")?.to_string();
     let objects_topic = p.str("objects_topic")?.trim_start_matches('/').to_string();
 
@@ -341,7 +349,7 @@ fn run() -> Result<ExitCode> {
                     let Some(step) = obs.low_dim_step(&m) else { continue };
                     let action = flatten_obs(&meta.obs_keys, &step)
                         .map_err(anyhow::Error::from)
-                        .and_then(|x| policy.act(&x).map_err(anyhow::Error::from));
+                        .and_then(|x| act(&mut policy, &x, most_likely));
                     match action {
                         Ok(a) => {
                             let cmd = command_of(&a, scale);
@@ -365,6 +373,22 @@ fn run() -> Result<ExitCode> {
     result?;
     log::info!("{} stopping", config.fully_qualified_name());
     Ok(ExitCode::SUCCESS)
+}
+
+/// One step of the policy: robomimic's draw ([`Policy::act`]) or the mean of the component with
+/// the largest mixture weight.
+fn act(policy: &mut Policy, obs: &[f32], most_likely: bool) -> Result<[f32; 7]> {
+    if !most_likely {
+        return Ok(policy.act(obs)?);
+    }
+    let d = policy.distribution(obs)?;
+    let best = d
+        .weights
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(0, |(i, _)| i);
+    Ok(d.means[best])
 }
 
 /// The node's entry point (called by `main.rs` for anything but a subcommand).
