@@ -72,7 +72,21 @@ pub mod netns {
 pub mod binaries {
     //! Paths of the binaries under test.
 
-    use std::path::PathBuf;
+    use std::path::{Path, PathBuf};
+
+    /// The directory of `harness` (a test's `env!("CARGO_BIN_EXE_harness")`), after checking
+    /// that each of `executables` was built beside it (the harness builds nothing).
+    pub fn beside_harness(harness: &Path, executables: &[&str]) -> PathBuf {
+        let dir = harness.parent().expect("target/<profile>").to_path_buf();
+        for exe in executables {
+            assert!(
+                dir.join(exe).is_file(),
+                "{} not found: build every node first (`cargo nextest run --workspace` does)",
+                dir.join(exe).display()
+            );
+        }
+        dir
+    }
 
     /// `hitl_topic` (from the `hitl_ros` package): `$HITL_TOPIC_BIN`, else next to the test
     /// executable's directory (`target/<profile>/hitl_topic`, built by

@@ -44,21 +44,16 @@ fn harness() -> PathBuf {
 }
 
 fn bin_dir() -> PathBuf {
-    let dir = harness().parent().expect("target/<profile>").to_path_buf();
-    for exe in [
-        "tamp_planner",
-        "fleet_queue",
-        "sim_robot",
-        "teleop_gate",
-        "policy_runner",
-    ] {
-        assert!(
-            dir.join(exe).is_file(),
-            "{} not found: build every node first (`cargo nextest run --workspace` does)",
-            dir.join(exe).display()
-        );
-    }
-    dir
+    tests::binaries::beside_harness(
+        &harness(),
+        &[
+            "tamp_planner",
+            "fleet_queue",
+            "sim_robot",
+            "teleop_gate",
+            "policy_runner",
+        ],
+    )
 }
 
 /// Synthetic demos in the exporter's format: `demos` demos of `steps` steps, observations

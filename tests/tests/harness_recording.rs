@@ -33,23 +33,18 @@ fn harness() -> PathBuf {
 }
 
 fn bin_dir() -> PathBuf {
-    let dir = harness().parent().expect("target/<profile>").to_path_buf();
-    for exe in [
-        "tamp_planner",
-        "fleet_queue",
-        "sim_robot",
-        "teleop_gate",
-        "scripted_operator",
-        "recorder",
-        "hitl_bags",
-    ] {
-        assert!(
-            dir.join(exe).is_file(),
-            "{} not found: build every node first (`cargo build -p tamp_planner -p fleet_queue -p sim_robot -p teleop_gate -p bags -p tests`)",
-            dir.join(exe).display()
-        );
-    }
-    dir
+    tests::binaries::beside_harness(
+        &harness(),
+        &[
+            "tamp_planner",
+            "fleet_queue",
+            "sim_robot",
+            "teleop_gate",
+            "scripted_operator",
+            "recorder",
+            "hitl_bags",
+        ],
+    )
 }
 
 fn start(test: &str, args: &[&str]) -> (NodeProcess, PathBuf) {

@@ -26,16 +26,7 @@ fn harness() -> PathBuf {
 
 /// The directory with the node executables (beside the harness), checked.
 fn bin_dir() -> PathBuf {
-    let dir = harness().parent().expect("target/<profile>").to_path_buf();
-    for exe in ["sim_robot", "fleet_queue"] {
-        assert!(
-            dir.join(exe).is_file(),
-            "{} not found: build it first (`cargo build -p sim_robot -p fleet_queue`, or run the \
-             tests with `cargo nextest run --workspace`)",
-            dir.join(exe).display()
-        );
-    }
-    dir
+    tests::binaries::beside_harness(&harness(), &["sim_robot", "fleet_queue"])
 }
 
 fn out_dir(test: &str) -> PathBuf {
