@@ -321,6 +321,30 @@ impl Dataset {
         self.obs_keys.iter().map(|k| k.dim).sum()
     }
 
+    /// Per action component, its mean over the training samples where their standard
+    /// deviation is at most `max_std` (exported units), else `None`. The scripted operator
+    /// hardly rotates about x and y: those components vary by 1e-5 of their range.
+    pub fn constant_actions(&self, max_std: f64) -> Vec<Option<f32>> {
+        (0..ACTION_DIM)
+            .map(|j| {
+                let (mut n, mut sum, mut sq) = (0.0f64, 0.0f64, 0.0f64);
+                for d in &self.train {
+                    for &v in d.actions.iter().skip(j).step_by(ACTION_DIM) {
+                        n += 1.0;
+                        sum += f64::from(v);
+                        sq += f64::from(v) * f64::from(v);
+                    }
+                }
+                if n == 0.0 {
+                    return None;
+                }
+                let mean = sum / n;
+                let std = (sq / n - mean * mean).max(0.0).sqrt();
+                (std <= max_std).then_some(mean as f32)
+            })
+            .collect()
+    }
+
     /// [`Demo::trim_idle_start`] on every demo (train and valid); returns the samples dropped.
     pub fn trim_idle_starts(&mut self) -> usize {
         self.train

@@ -35,6 +35,12 @@ pub struct ModelConfig {
     pub min_std: f64,
     /// The fixed scale at deployment (robomimic's `low_noise_eval`: 1e-4).
     pub eval_std: f64,
+    /// Action components that were exactly constant over the training data, with their value
+    /// (empty, or one entry per action component). They are left out of the loss and emitted
+    /// as that value: a Gaussian fitted to a constant has its scale driven to `min_std`, and
+    /// the log-likelihood's gradient then swamps the other components' (decision 0011).
+    #[serde(default)]
+    pub constant_actions: Vec<Option<f32>>,
 }
 
 impl ModelConfig {
@@ -49,7 +55,18 @@ impl ModelConfig {
             seq_len: 10,
             min_std: 1e-4,
             eval_std: 1e-4,
+            constant_actions: Vec::new(),
         }
+    }
+
+    /// 1 for each action component in the loss, 0 for the constant ones.
+    pub fn action_mask(&self) -> Vec<f32> {
+        (0..self.action_dim)
+            .map(|j| match self.constant_actions.get(j) {
+                Some(Some(_)) => 0.0,
+                _ => 1.0,
+            })
+            .collect()
     }
 
     /// Checks the sizes.
@@ -71,6 +88,28 @@ impl ModelConfig {
         }
         if !(self.min_std >= 0.0 && self.eval_std > 0.0) {
             return bad("min_std/eval_std", "must be non-negative / positive");
+        }
+        if !self.constant_actions.is_empty() {
+            if self.constant_actions.len() != self.action_dim {
+                return bad(
+                    "constant_actions",
+                    "must be empty or have one entry per action",
+                );
+            }
+            if self.constant_actions.iter().all(Option::is_some) {
+                return bad(
+                    "constant_actions",
+                    "every action is constant: nothing to learn",
+                );
+            }
+            if self
+                .constant_actions
+                .iter()
+                .flatten()
+                .any(|v| !v.is_finite())
+            {
+                return bad("constant_actions", "values must be finite");
+            }
         }
         Ok(())
     }
@@ -270,20 +309,28 @@ pub fn gmm_head(
 }
 
 /// −mean log-likelihood of `actions` (N × A) under the mixture of diagonal Gaussians
-/// (robomimic: `MixtureSameFamily(Categorical(logits), Independent(Normal(mean, scale), 1))`).
+/// (robomimic: `MixtureSameFamily(Categorical(logits), Independent(Normal(mean, scale), 1))`),
+/// over the action components whose `mask` entry is 1 (all of them without a mask).
 pub fn gmm_nll(
     mean: &Tensor,
     scale: &Tensor,
     logits: &Tensor,
     actions: &Tensor,
+    mask: Option<&[f32]>,
 ) -> Result<Tensor, Error> {
     let (n, _k, a) = mean.dims3()?;
     let act = actions.reshape((n, 1, a))?;
     let z = act.broadcast_sub(mean)?.div(scale)?;
     let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let log_n = ((z.sqr()? * -0.5)? - scale.log()?)?
-        .sum(D::Minus1)?
-        .affine(1.0, -(a as f64) * half_log_2pi)?;
+    let per_dim = ((z.sqr()? * -0.5)? - scale.log()?)?.affine(1.0, -half_log_2pi)?;
+    let per_dim = match mask {
+        Some(m) if m.iter().any(|&x| x != 1.0) => {
+            let m = Tensor::from_slice(m, (1, 1, a), mean.device())?;
+            per_dim.broadcast_mul(&m)?
+        }
+        _ => per_dim,
+    };
+    let log_n = per_dim.sum(D::Minus1)?;
     let log_mix = logits.broadcast_sub(&log_sum_exp(logits)?.unsqueeze(1)?)?;
     let lp = log_sum_exp(&(log_mix + log_n)?)?;
     Ok(lp.mean_all()?.neg()?)
@@ -300,7 +347,8 @@ pub fn loss(
 ) -> Result<Tensor, Error> {
     let h = rnn_forward(cfg, p, obs, t, b)?;
     let (mean, scale, logits) = gmm_head(cfg, p, &h)?;
-    gmm_nll(&mean, &scale, &logits, actions)
+    let mask = cfg.action_mask();
+    gmm_nll(&mean, &scale, &logits, actions, Some(&mask))
 }
 
 #[cfg(test)]
@@ -398,7 +446,7 @@ mod tests {
         let scale = Tensor::new(&[[[0.1f32, 0.2]]], &Device::Cpu).unwrap();
         let logits = Tensor::new(&[[3.0f32]], &Device::Cpu).unwrap();
         let a = Tensor::new(&[[0.6f32, -0.1]], &Device::Cpu).unwrap();
-        let l = gmm_nll(&mean, &scale, &logits, &a)
+        let l = gmm_nll(&mean, &scale, &logits, &a, None)
             .unwrap()
             .to_scalar::<f32>()
             .unwrap();
@@ -407,6 +455,31 @@ mod tests {
         };
         let expected = -(lp(0.6, 0.5, 0.1) + lp(-0.1, -0.5, 0.2));
         assert!((f64::from(l) - expected).abs() < 1e-4, "{l} vs {expected}");
+    }
+
+    #[test]
+    fn a_masked_component_is_left_out_of_the_nll() {
+        let mean = Tensor::new(&[[[0.5f32, -0.5]]], &Device::Cpu).unwrap();
+        let scale = Tensor::new(&[[[0.1f32, 1e-4]]], &Device::Cpu).unwrap();
+        let logits = Tensor::new(&[[0.0f32]], &Device::Cpu).unwrap();
+        let a = Tensor::new(&[[0.6f32, 3.0]], &Device::Cpu).unwrap();
+        let l = gmm_nll(&mean, &scale, &logits, &a, Some(&[1.0, 0.0]))
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let expected = 0.5 * 1.0f64 + 0.1f64.ln() + 0.5 * std::f64::consts::TAU.ln();
+        assert!((f64::from(l) - expected).abs() < 1e-4, "{l} vs {expected}");
+        let cfg = ModelConfig {
+            constant_actions: vec![None, Some(0.0), None, None, None, None, None],
+            ..ModelConfig::robomimic(3)
+        };
+        assert_eq!(cfg.action_mask(), vec![1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        cfg.validate().unwrap();
+        let bad = ModelConfig {
+            constant_actions: vec![Some(0.0)],
+            ..cfg
+        };
+        assert!(bad.validate().is_err());
     }
 
     #[test]

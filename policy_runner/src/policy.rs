@@ -174,7 +174,10 @@ impl Policy {
         let mut action = [0.0f32; ACTION_DIM];
         for (j, out) in action.iter_mut().enumerate() {
             let noise = (self.cfg.eval_std * self.rng.normal()) as f32;
-            *out = (d.means[mode][j] + noise).clamp(-1.0, 1.0);
+            *out = match self.cfg.constant_actions.get(j) {
+                Some(Some(v)) => *v,
+                _ => (d.means[mode][j] + noise).clamp(-1.0, 1.0),
+            };
         }
         Ok(action)
     }
@@ -235,7 +238,10 @@ impl Policy {
             .map(|i| {
                 let mut mean = [0.0f32; ACTION_DIM];
                 for (j, v) in mean.iter_mut().enumerate() {
-                    *v = self.out[i * a + j].tanh();
+                    *v = match self.cfg.constant_actions.get(j) {
+                        Some(Some(c)) => *c,
+                        _ => self.out[i * a + j].tanh(),
+                    };
                 }
                 mean
             })

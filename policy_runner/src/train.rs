@@ -15,6 +15,10 @@ use crate::model::{self, ModelConfig, Params};
 use crate::rng::{Rng, STREAM_EPOCH0};
 use crate::{Error, ACTION_DIM};
 
+/// The default [`TrainConfig::hold_action_std`]: 1e-3 of the action range (0.05 mm or 0.5 mrad
+/// per step), ten times the GMM's `min_std`.
+pub const HOLD_ACTION_STD: f64 = 1e-3;
+
 /// The training run's settings (robomimic's low-dim BC-RNN with the paper's lr 1e-3).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainConfig {
@@ -43,6 +47,11 @@ pub struct TrainConfig {
     /// Whether the demos' leading idle samples were dropped ([`crate::data::Demo::trim_idle_start`]).
     #[serde(default)]
     pub trim_idle_start: bool,
+    /// Action components whose standard deviation over the training data is at most this
+    /// (exported units) are held at their mean instead of learned
+    /// ([`ModelConfig::constant_actions`]); `None`: every component is learned, as robomimic does.
+    #[serde(default)]
+    pub hold_action_std: Option<f64>,
 }
 
 impl TrainConfig {
@@ -61,6 +70,7 @@ impl TrainConfig {
             log_every: 100,
             threads: 1,
             trim_idle_start: false,
+            hold_action_std: Some(HOLD_ACTION_STD),
         }
     }
 
@@ -79,6 +89,12 @@ impl TrainConfig {
         }
         if self.ckpt_every == 0 || self.log_every == 0 {
             return bad("ckpt_every/log_every", "must be positive");
+        }
+        if self
+            .hold_action_std
+            .is_some_and(|v| !(v.is_finite() && v >= 0.0))
+        {
+            return bad("hold_action_std", "must be finite and non-negative");
         }
         if self.weight_decay != 0.0 {
             return bad("weight_decay", "only 0 (robomimic's Adam) is supported");
@@ -168,10 +184,16 @@ impl Trainer {
     /// A fresh run on `data` (weights from `config.seed`). `model.obs_dim` must be the data's.
     pub fn new(
         data: Dataset,
-        model: ModelConfig,
+        mut model: ModelConfig,
         config: TrainConfig,
         git_commit: String,
     ) -> Result<Trainer, Error> {
+        if let (Some(max_std), true) = (config.hold_action_std, model.constant_actions.is_empty()) {
+            let constant = data.constant_actions(max_std);
+            if constant.iter().any(Option::is_some) {
+                model.constant_actions = constant;
+            }
+        }
         model.validate()?;
         config.validate()?;
         if model.obs_dim != data.obs_dim() {
@@ -231,6 +253,11 @@ impl Trainer {
             ("train.seed", meta.train.seed as f64, config.seed as f64),
             ("train.batch", meta.train.batch as f64, config.batch as f64),
             ("train.lr", meta.train.lr, config.lr),
+            (
+                "train.hold_action_std",
+                meta.train.hold_action_std.unwrap_or(-1.0),
+                config.hold_action_std.unwrap_or(-1.0),
+            ),
         ] {
             if a != b {
                 return Err(refuse(field, format!("{a} in the checkpoint, {b} asked")));

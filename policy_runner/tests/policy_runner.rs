@@ -84,6 +84,62 @@ fn loss_falls_on_learnable_synthetic_data() {
     assert_eq!(cfg["data"]["obs_keys"][3]["name"], "object");
 }
 
+/// The scripted operator hardly rotates about x and y on Coffee: those action columns vary by
+/// 1e-5. Fitted, their scales collapse to `min_std` and their log-likelihood swamps the loss; held,
+/// they are left out of the loss and the policy emits exactly the constant.
+#[test]
+fn constant_action_components_are_held_not_learned() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut spec = Spec::new(6);
+    spec.steps = 20;
+    spec.constant_actions = vec![(3, 0.0), (4, 0.25)];
+    let run = |hold: Option<f64>, out: &str| {
+        let data = load(tmp.path(), &spec);
+        let m = model::ModelConfig {
+            hidden: 16,
+            modes: 3,
+            ..tiny_model(data.obs_dim())
+        };
+        let tc = TrainConfig {
+            steps: 200,
+            batch: 16,
+            ckpt_every: 200,
+            log_every: 50,
+            lr: 3e-3,
+            hold_action_std: hold,
+            ..TrainConfig::new(1)
+        };
+        let mut t = Trainer::new(data, m, tc, "test".into()).unwrap();
+        t.run(&tmp.path().join(out), |_| {}).unwrap();
+        tmp.path().join(out).join("last.safetensors")
+    };
+    let held = run(Some(1e-3), "held");
+    let meta = CheckpointMeta::read(&held).unwrap();
+    assert_eq!(
+        meta.model.constant_actions,
+        vec![None, None, None, Some(0.0), Some(0.25), None, None]
+    );
+    let data = load(tmp.path(), &spec);
+    let mut policy = Policy::load(&held).unwrap();
+    let d = &data.valid[0];
+    for t in 0..d.len {
+        let a = policy
+            .act(&d.obs[t * data.obs_dim()..(t + 1) * data.obs_dim()])
+            .unwrap();
+        assert_eq!((a[3], a[4]), (0.0, 0.25), "step {t}: {a:?}");
+    }
+    // Learned instead (robomimic's way), the same columns are only approximately constant.
+    let learned = run(None, "learned");
+    assert!(CheckpointMeta::read(&learned)
+        .unwrap()
+        .model
+        .constant_actions
+        .is_empty());
+    let mut policy = Policy::load(&learned).unwrap();
+    let a = policy.act(&d.obs[..data.obs_dim()]).unwrap();
+    assert_ne!((a[3], a[4]), (0.0, 0.25));
+}
+
 #[test]
 fn resume_continues_identically() {
     let tmp = tempfile::tempdir().unwrap();

@@ -28,6 +28,8 @@ pub struct Spec {
     pub fixture: Vec<usize>,
     pub no_attributes: bool,
     pub no_valid_mask: bool,
+    /// (column, value): that action column holds the value in every sample.
+    pub constant_actions: Vec<(usize, f32)>,
 }
 
 impl Spec {
@@ -82,7 +84,12 @@ pub fn write(path: &Path, spec: &Spec) {
                 } else {
                     (pos[t * 3 + j % 3] * 1.5).clamp(-1.0, 1.0)
                 };
-                acts.push(a as f32);
+                let a = spec
+                    .constant_actions
+                    .iter()
+                    .find(|(c, _)| *c == j)
+                    .map_or(a as f32, |(_, v)| *v);
+                acts.push(a);
             }
         }
         if let Some((dd, key, row, val)) = &spec.poke {

@@ -85,7 +85,18 @@ struct TrainArgs {
     /// worse (policy_runner/README.md).
     #[arg(long)]
     trim_idle_start: bool,
+    /// Action components whose standard deviation over the training demos is at most this
+    /// (exported units, [-1, 1]) are held at their mean and left out of the loss: fitted, their
+    /// scale collapses to min_std and swamps the other components' training (decision 0011).
+    #[arg(long, default_value_t = policy_runner::train::HOLD_ACTION_STD)]
+    hold_action_std: f64,
+    /// Learn every action component, however constant (robomimic's way).
+    #[arg(long, conflicts_with = "hold_action_std")]
+    learn_constant_actions: bool,
 }
+
+/// The action components, in the exporter's order.
+const ACTION_NAMES: [&str; 7] = ["x", "y", "z", "rx", "ry", "rz", "gripper"];
 
 #[derive(Args)]
 struct EvalArgs {
@@ -190,6 +201,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     tc.log_every = a.log_every;
     tc.threads = threads;
     tc.trim_idle_start = a.trim_idle_start;
+    tc.hold_action_std = (!a.learn_constant_actions).then_some(a.hold_action_std);
     let commit = git_commit(&std::env::current_dir().unwrap_or_default());
     let mut trainer = match &a.resume {
         Some(ck) => Trainer::resume(data, ck, tc, commit)
@@ -219,6 +231,20 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         trainer.model.param_count(),
         threads
     );
+    let held: Vec<String> = trainer
+        .model
+        .constant_actions
+        .iter()
+        .enumerate()
+        .filter_map(|(j, v)| v.map(|v| format!("{} = {v:.2e}", ACTION_NAMES[j])))
+        .collect();
+    if !held.is_empty() {
+        eprintln!(
+            "policy_runner train: held, not learned (std <= {:?} over the training demos): {}",
+            trainer.config.hold_action_std.unwrap_or(0.0),
+            held.join(", ")
+        );
+    }
     let bar = ProgressBar::new(trainer.config.steps);
     if !std::io::stderr().is_terminal() {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
