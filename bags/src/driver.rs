@@ -107,7 +107,7 @@ impl Writers {
             topic: topic.to_owned(),
             reason: "no writer for this topic".into(),
         })?;
-        w.write(RawSample(data), None)
+        w.write(RawSample(data), Some(rustdds::Timestamp::now()))
             .map_err(|e| DriverError::Write {
                 topic: topic.to_owned(),
                 reason: e.to_string(),
@@ -133,14 +133,16 @@ impl Writers {
         }
     }
 
-    /// Publishes one serialized message on `topic`.
+    /// Publishes one serialized message on `topic`, stamped with the source time as
+    /// ros2-client's `publish` stamps it (the recorder orders samples around episode events by
+    /// it; unstamped, a sample still waiting when START is handled went into the episode).
     pub fn publish(&mut self, topic: &str, data: Vec<u8>) -> Result<(), DriverError> {
         let w = self.writers.get(topic).ok_or_else(|| DriverError::Write {
             topic: topic.to_owned(),
             reason: "no writer for this topic".into(),
         })?;
         let len = data.len() as u64;
-        w.write(RawSample(data), None)
+        w.write(RawSample(data), Some(rustdds::Timestamp::now()))
             .map_err(|e| DriverError::Write {
                 topic: topic.to_owned(),
                 reason: e.to_string(),

@@ -29,8 +29,12 @@ pub const SEGMENT_TOPIC: &str = "segment";
 /// The QoS class of a recorded topic (the presets of `hitl_ros::qos` of the same names).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QosClass {
-    /// Streams (joint states, poses, objects, images, clouds): reliable, volatile, keep last 10.
+    /// Streams (joint states, poses, objects): reliable, volatile, keep last 10.
     Sensor,
+    /// Camera images and clouds: offered like [`QosClass::Sensor`], read best-effort by
+    /// default (the recorder's `camera_reliability`), so that a recorder that falls behind on
+    /// 4.9 MB clouds drops camera frames instead of filling the robot's send window.
+    Camera,
     /// Controller commands: reliable, volatile, keep last 10.
     Command,
     /// Latched state (`task_state`): reliable, transient local, keep last 1.
@@ -43,7 +47,7 @@ impl QosClass {
     /// The profile its publishers offer, as written to the bag.
     pub fn offered(self) -> Qos {
         match self {
-            QosClass::Sensor | QosClass::Command => Qos::reliable(10),
+            QosClass::Sensor | QosClass::Camera | QosClass::Command => Qos::reliable(10),
             QosClass::Latched => Qos::transient_local(),
             QosClass::Event => Qos {
                 durability: "transient_local".into(),
@@ -87,7 +91,7 @@ impl Default for TopicSelection {
 
 /// The topics of one robot's recorder (relative names; the node resolves them in its namespace).
 pub fn recorded_topics(selection: TopicSelection) -> Vec<RecordedTopic> {
-    use QosClass::{Command, Event, Latched, Sensor};
+    use QosClass::{Camera, Command, Event, Latched, Sensor};
     let t = |name, type_name, qos| RecordedTopic {
         name,
         type_name,
@@ -128,14 +132,14 @@ pub fn recorded_topics(selection: TopicSelection) -> Vec<RecordedTopic> {
         ));
     }
     if selection.images {
-        topics.push(t("camera/front/image_raw", "sensor_msgs/msg/Image", Sensor));
-        topics.push(t("camera/wrist/image_raw", "sensor_msgs/msg/Image", Sensor));
+        topics.push(t("camera/front/image_raw", "sensor_msgs/msg/Image", Camera));
+        topics.push(t("camera/wrist/image_raw", "sensor_msgs/msg/Image", Camera));
     }
     if selection.points {
         topics.push(t(
             "camera/front/points",
             "sensor_msgs/msg/PointCloud2",
-            Sensor,
+            Camera,
         ));
     }
     topics

@@ -43,6 +43,10 @@ fn recorder(out: &Path) -> NodeProcess {
             &out_dir,
             "-p",
             "flush_interval_s:=0.2",
+            // These tests count every message; by default the cameras are read best-effort
+            // and a burst of images may lose some (bags/README.md).
+            "-p",
+            "camera_reliability:=reliable",
         ],
         &[],
     )

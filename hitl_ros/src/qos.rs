@@ -7,7 +7,8 @@
 //!
 //! | preset | reliability | durability | history | for |
 //! |---|---|---|---|---|
-//! | [`sensor`] | reliable | volatile | keep last 10 | `joint_states`, `ee_pose`, clouds, images |
+//! | [`sensor`] | reliable | volatile | keep last 10 | `joint_states`, `ee_pose`; the writers of clouds and images |
+//! | [`camera_reader`] | best effort | volatile | keep last 2 | readers of clouds and images (perception, the phone page, the recorder) |
 //! | [`command`] | reliable | volatile | keep last 10 | controller commands, twists, gripper |
 //! | [`latched`] | reliable | transient local | keep last 1 | `task_state`, `/fleet/status`: late joiners get the last value |
 //! | [`event`] | reliable | transient local | keep last 100 | `segment`: a recorder that starts late still gets recent events |
@@ -39,6 +40,17 @@ fn reliable(durability: Durability, depth: usize) -> QosProfile {
 /// Sensor streams (joint states, poses, clouds, images): reliable, volatile, keep last 10.
 pub fn sensor() -> QosProfile {
     reliable(Durability::Volatile, 10)
+}
+
+/// Readers of camera images and clouds: best effort, volatile, keep last 2 (ROS's sensor-data
+/// profile, shallower). A best-effort reader of a reliable writer takes what arrives and never
+/// acknowledges, so a reader that falls behind on 4.9 MB clouds loses frames instead of filling
+/// the robot's send window (issue 15).
+pub fn camera_reader() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability(Reliability::BestEffort)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 2 })
 }
 
 /// Commands (controller set-points, twists, gripper): reliable, volatile, keep last 10.

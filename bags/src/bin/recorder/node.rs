@@ -60,6 +60,14 @@ fn spec() -> NodeSpec {
             .range_i64(1, 10_000)
             .read_only()
             .describe("history depth of the stream and command subscriptions (samples held while the writer is busy)"),
+        ParamDecl::string("camera_reliability", "best_effort")
+            .one_of(&["best_effort", "reliable"])
+            .read_only()
+            .describe("how images and clouds are read: best_effort drops frames the recorder cannot take in time; reliable makes the robot's camera writer wait for the recorder (the robot's other topics are always read reliably)"),
+        ParamDecl::integer("camera_queue_depth", 4)
+            .range_i64(1, 100)
+            .read_only()
+            .describe("history depth of the image and cloud subscriptions (a 640x480 cloud is 4.9 MB)"),
         ParamDecl::double("flush_interval_s", 1.0)
             .units("s")
             .range_f64(0.05, 10.0)
@@ -251,11 +259,17 @@ fn run() -> Result<ExitCode> {
     let node = create_node(&config, Isolation::FromEnv)?;
     let subscriber = dds::create_subscriber(&node)?;
     let stream_qos = qos::profile("reliable", "volatile", depth)?;
+    let camera_qos = qos::profile(
+        p.str("camera_reliability")?,
+        "volatile",
+        p.i64("camera_queue_depth")?,
+    )?;
     let mut readers = Vec::new();
     let mut resolved = Vec::new();
     for t in recorded_topics(selection) {
         let profile = match t.qos {
             QosClass::Sensor | QosClass::Command => stream_qos.clone(),
+            QosClass::Camera => camera_qos.clone(),
             QosClass::Latched => qos::latched(),
             QosClass::Event => qos::event(),
         };
@@ -374,6 +388,8 @@ mod tests {
             "robot_name",
             "record_points",
             "queue_depth",
+            "camera_reliability",
+            "camera_queue_depth",
             "flush_interval_s",
             "reindex_unfinished",
         ] {

@@ -220,7 +220,7 @@ fn open(node: &mut hitl_ros::node::RosNode) -> Result<Io> {
         points: node.create_subscription(
             "camera/front/points",
             MessageTypeName::new("sensor_msgs", "PointCloud2"),
-            &qos::sensor(),
+            &qos::camera_reader(),
         )?,
         estimated: node.create_publisher(
             "objects/estimated",

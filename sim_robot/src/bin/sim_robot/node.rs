@@ -131,7 +131,9 @@ fn type_name(package: &str, name: &str) -> MessageTypeName {
 
 /// A camera topic published at a rate in simulated time while it has subscribers.
 struct CameraTopic<M: serde::Serialize> {
-    publisher: Publisher<M>,
+    /// Shared with the camera's thread, which publishes; the control loop only asks it for
+    /// its subscribers.
+    publisher: Arc<Publisher<M>>,
     rate_hz: f64,
     next_s: f64,
 }
@@ -147,29 +149,38 @@ impl<M: serde::Serialize> CameraTopic<M> {
     }
 }
 
-/// A camera rendered on its own thread (issue 15): the control loop hands it a copy of the
-/// scene at the step the camera is due and publishes the finished message at a later step;
-/// `joint_states` never waits for a render. A frame that falls due while the previous one is
-/// still being rendered is skipped (counted), never queued.
-struct CameraWorker<M> {
+/// A camera rendered and published on its own thread (issue 15): the control loop hands it a
+/// copy of the scene at the step the camera is due; `joint_states` never waits for a render nor
+/// for a 4.9 MB cloud's write (a reliable writer whose send window is full waits up to
+/// `qos::WHEN_FULL`). A frame that falls due while the previous one is still being rendered or
+/// written is skipped (counted), never queued.
+struct CameraWorker {
     jobs: std::sync::mpsc::Sender<(sim_robot::sim::CameraJob, Time)>,
-    frames: std::sync::mpsc::Receiver<M>,
+    done: std::sync::mpsc::Receiver<()>,
     busy: bool,
     skipped: u64,
 }
 
-impl<M: Send + 'static> CameraWorker<M> {
-    fn spawn(
+impl CameraWorker {
+    fn spawn<M: serde::Serialize + 'static>(
         name: &str,
+        publisher: Arc<Publisher<M>>,
         render: impl Fn(&sim_robot::sim::CameraJob, Time) -> M + Send + 'static,
-    ) -> Result<Self> {
+    ) -> Result<Self>
+    where
+        Publisher<M>: Send + Sync,
+    {
         let (jobs, job_rx) = std::sync::mpsc::channel::<(sim_robot::sim::CameraJob, Time)>();
-        let (frame_tx, frames) = std::sync::mpsc::channel();
+        let (done_tx, done) = std::sync::mpsc::channel();
+        let thread = name.to_owned();
         std::thread::Builder::new()
             .name(name.to_owned())
             .spawn(move || {
                 for (job, stamp) in job_rx {
-                    if frame_tx.send(render(&job, stamp)).is_err() {
+                    if publisher.publish(render(&job, stamp)).is_err() {
+                        log::debug!("{thread}: a frame was not written (send window full)");
+                    }
+                    if done_tx.send(()).is_err() {
                         break;
                     }
                 }
@@ -177,7 +188,7 @@ impl<M: Send + 'static> CameraWorker<M> {
             .with_context(|| format!("starting the {name} thread"))?;
         Ok(Self {
             jobs,
-            frames,
+            done,
             busy: false,
             skipped: 0,
         })
@@ -192,11 +203,11 @@ impl<M: Send + 'static> CameraWorker<M> {
         }
     }
 
-    /// A finished frame, if any.
-    fn finished(&mut self) -> Option<M> {
-        let m = self.frames.try_recv().ok()?;
-        self.busy = false;
-        Some(m)
+    /// Notes a frame the thread has finished writing, if any.
+    fn poll(&mut self) {
+        if self.done.try_recv().is_ok() {
+            self.busy = false;
+        }
     }
 }
 
@@ -229,7 +240,7 @@ fn open(node: &mut RosNode, p: &Params) -> Result<Io> {
         ty: MessageTypeName,
         rate_hz: f64,
     ) -> Result<CameraTopic<M>> {
-        let publisher = node.create_publisher(topic, ty, &qos::sensor())?;
+        let publisher = Arc::new(node.create_publisher(topic, ty, &qos::sensor())?);
         Ok(CameraTopic {
             publisher,
             rate_hz,
@@ -414,21 +425,31 @@ fn run() -> Result<ExitCode> {
     );
 
     let cloud_frame = base_frame.clone();
-    let mut points_worker = CameraWorker::spawn("camera_points", move |job, stamp| {
-        conv::cloud_msg(&job.render_cloud(), conv::header(stamp, &cloud_frame))
-    })?;
-    let mut front_worker = CameraWorker::spawn("camera_front", |job, stamp| {
-        conv::image_msg(
-            &job.render_rgb(),
-            conv::header(stamp, "front_camera_optical_frame"),
-        )
-    })?;
-    let mut wrist_worker = CameraWorker::spawn("camera_wrist", |job, stamp| {
-        conv::image_msg(
-            &job.render_rgb(),
-            conv::header(stamp, "wrist_camera_optical_frame"),
-        )
-    })?;
+    let mut points_worker = CameraWorker::spawn(
+        "camera_points",
+        Arc::clone(&io.points.publisher),
+        move |job, stamp| conv::cloud_msg(&job.render_cloud(), conv::header(stamp, &cloud_frame)),
+    )?;
+    let mut front_worker = CameraWorker::spawn(
+        "camera_front",
+        Arc::clone(&io.front_image.publisher),
+        |job, stamp| {
+            conv::image_msg(
+                &job.render_rgb(),
+                conv::header(stamp, "front_camera_optical_frame"),
+            )
+        },
+    )?;
+    let mut wrist_worker = CameraWorker::spawn(
+        "camera_wrist",
+        Arc::clone(&io.wrist_image.publisher),
+        |job, stamp| {
+            conv::image_msg(
+                &job.render_rgb(),
+                conv::header(stamp, "wrist_camera_optical_frame"),
+            )
+        },
+    )?;
 
     let period_s = sim.config().control_period_s();
     // Simulated time since the node started (monotonic across resets; /clock and stamps).
@@ -514,15 +535,9 @@ fn run() -> Result<ExitCode> {
         // at 0 on every reset, and scheduled on it the cameras fell silent after a reset until
         // the new episode was as old as the previous one (regression: dds_node's reset check).
         let t = clock_s;
-        if let Some(m) = points_worker.finished() {
-            let _ = io.points.publisher.publish(m);
-        }
-        if let Some(m) = front_worker.finished() {
-            let _ = io.front_image.publisher.publish(m);
-        }
-        if let Some(m) = wrist_worker.finished() {
-            let _ = io.wrist_image.publisher.publish(m);
-        }
+        points_worker.poll();
+        front_worker.poll();
+        wrist_worker.poll();
         if io.points.due(&node, t) {
             points_worker.submit(|| sim.front_cloud_job(), &stamp);
         }

@@ -292,7 +292,7 @@ impl RobotIo {
             Some(node.create_subscription(
                 &format!("/{robot}/camera/{camera}/image_raw"),
                 ty("sensor_msgs", "Image"),
-                &sensor,
+                &qos::camera_reader(),
             )?)
         };
         Ok(Self {
