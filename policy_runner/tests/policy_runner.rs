@@ -35,25 +35,31 @@ fn same_seed_gives_bit_identical_checkpoints() {
     assert_eq!(Params::init(&cfg, 1), Params::init(&cfg, 1));
 }
 
+/// A model and schedule that learn the synthetic data within a few hundred steps.
+fn learnable(obs_dim: usize, steps: u64) -> (model::ModelConfig, TrainConfig) {
+    let m = model::ModelConfig {
+        hidden: 16,
+        modes: 3,
+        ..tiny_model(obs_dim)
+    };
+    let tc = TrainConfig {
+        steps,
+        batch: 16,
+        ckpt_every: steps / 2,
+        log_every: 50,
+        lr: 3e-3,
+        ..TrainConfig::new(1)
+    };
+    (m, tc)
+}
+
 #[test]
 fn loss_falls_on_learnable_synthetic_data() {
     let tmp = tempfile::tempdir().unwrap();
     let mut spec = Spec::new(6);
     spec.steps = 20;
     let data = load(tmp.path(), &spec);
-    let m = model::ModelConfig {
-        hidden: 16,
-        modes: 3,
-        ..tiny_model(data.obs_dim())
-    };
-    let tc = TrainConfig {
-        steps: 300,
-        batch: 16,
-        ckpt_every: 150,
-        log_every: 50,
-        lr: 3e-3,
-        ..TrainConfig::new(1)
-    };
+    let (m, tc) = learnable(data.obs_dim(), 300);
     let mut t = Trainer::new(data, m, tc, "test".into()).unwrap();
     let mut losses = Vec::new();
     let summary = t
@@ -95,20 +101,8 @@ fn constant_action_components_are_held_not_learned() {
     spec.constant_actions = vec![(3, 0.0), (4, 0.25)];
     let run = |hold: Option<f64>, out: &str| {
         let data = load(tmp.path(), &spec);
-        let m = model::ModelConfig {
-            hidden: 16,
-            modes: 3,
-            ..tiny_model(data.obs_dim())
-        };
-        let tc = TrainConfig {
-            steps: 200,
-            batch: 16,
-            ckpt_every: 200,
-            log_every: 50,
-            lr: 3e-3,
-            hold_action_std: hold,
-            ..TrainConfig::new(1)
-        };
+        let (m, mut tc) = learnable(data.obs_dim(), 200);
+        tc.hold_action_std = hold;
         let mut t = Trainer::new(data, m, tc, "test".into()).unwrap();
         t.run(&tmp.path().join(out), |_| {}).unwrap();
         tmp.path().join(out).join("last.safetensors")
