@@ -96,12 +96,6 @@ impl ModelConfig {
                     "must be empty or have one entry per action",
                 );
             }
-            if self.constant_actions.iter().all(Option::is_some) {
-                return bad(
-                    "constant_actions",
-                    "every action is constant: nothing to learn",
-                );
-            }
             if self
                 .constant_actions
                 .iter()

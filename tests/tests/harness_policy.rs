@@ -198,6 +198,9 @@ fn a_policy_segment_starts_and_stops_the_policy_runners_twists_through_the_gate(
             "1",
             "--modes",
             "2",
+            // Every action of these demos is constant: learn them anyway, so that the network,
+            // not the held values, produces the twists this test follows.
+            "--learn-constant-actions",
             "--ckpt-every",
             "300",
             "--threads",
