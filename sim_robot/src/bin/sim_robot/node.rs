@@ -430,25 +430,20 @@ fn run() -> Result<ExitCode> {
         Arc::clone(&io.points.publisher),
         move |job, stamp| conv::cloud_msg(&job.render_cloud(), conv::header(stamp, &cloud_frame)),
     )?;
-    let mut front_worker = CameraWorker::spawn(
+    let image_worker = |name: &str, topic: &CameraTopic<Image>, frame: &'static str| {
+        CameraWorker::spawn(name, Arc::clone(&topic.publisher), move |job, stamp| {
+            conv::image_msg(&job.render_rgb(), conv::header(stamp, frame))
+        })
+    };
+    let mut front_worker = image_worker(
         "camera_front",
-        Arc::clone(&io.front_image.publisher),
-        |job, stamp| {
-            conv::image_msg(
-                &job.render_rgb(),
-                conv::header(stamp, "front_camera_optical_frame"),
-            )
-        },
+        &io.front_image,
+        "front_camera_optical_frame",
     )?;
-    let mut wrist_worker = CameraWorker::spawn(
+    let mut wrist_worker = image_worker(
         "camera_wrist",
-        Arc::clone(&io.wrist_image.publisher),
-        |job, stamp| {
-            conv::image_msg(
-                &job.render_rgb(),
-                conv::header(stamp, "wrist_camera_optical_frame"),
-            )
-        },
+        &io.wrist_image,
+        "wrist_camera_optical_frame",
     )?;
 
     let period_s = sim.config().control_period_s();
