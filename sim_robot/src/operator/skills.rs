@@ -121,6 +121,13 @@ pub(crate) struct GraspSpec {
 pub(crate) struct PlaceSpec {
     /// The object's yaw matches the target's modulo this angle.
     pub yaw_symmetry_rad: f64,
+    /// The yaw that matches the target's (modulo `yaw_symmetry_rad`) is the hand's, not the
+    /// object's: for an object round about its axis (Coffee's pod), whose own yaw means
+    /// nothing and which the planner may have grasped at any turn about it. Matching the
+    /// pod's yaw turned the hand by up to a quarter turn for nothing (a person would not), and
+    /// a quarter of the recorded Coffee demos then knocked the lid shut with the hand's long
+    /// side instead of pushing it: two strategies that a policy cannot tell apart.
+    pub yaw_by_hand: bool,
     /// Object frame height above the target frame when placed, m.
     pub final_dz_m: f64,
     /// Above this height (object over target frame) the object clears the target, m.
@@ -255,6 +262,7 @@ impl TaskSkills {
                     (s("square_nut"), s("square_peg")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: -0.02,
                         clear_dz_m: 0.115,
                         hover_dz_m: 0.13,
@@ -277,6 +285,7 @@ impl TaskSkills {
                     (s("cube_a"), s("cube_b")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: 0.045,
                         clear_dz_m: 0.055,
                         hover_dz_m: 0.075,
@@ -293,6 +302,7 @@ impl TaskSkills {
                     (s("cube_c"), s("cube_a")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: 0.04,
                         clear_dz_m: 0.05,
                         hover_dz_m: 0.07,
@@ -310,8 +320,9 @@ impl TaskSkills {
                 // The pod (r 0.0243, half-height 0.0231) by its upper part: the pads' lower
                 // edges 12 mm under its top, so that they stop on the holder's rim with the
                 // pod 1.8 cm above its seat, already 3.4 cm inside the cup; then it is let go.
-                // The hand's x axis along the pod's x (mod pi), which the place aligns with the
-                // machine's x: the hand's long side then runs across, clear of the open lid.
+                // The hand's x axis along the pod's x (mod pi); the place turns the hand (not
+                // the round pod) to the machine's x, so that the hand's long side runs across,
+                // clear of the open lid, whatever turn about the pod the planner grasped it at.
                 grasps.insert(
                     s("coffee_pod"),
                     GraspSpec {
@@ -331,6 +342,7 @@ impl TaskSkills {
                     (s("coffee_pod"), s("coffee_machine")),
                     PlaceSpec {
                         yaw_symmetry_rad: PI,
+                        yaw_by_hand: true,
                         final_dz_m: -0.001,
                         clear_dz_m: 0.058,
                         hover_dz_m: 0.075,
@@ -379,6 +391,7 @@ impl TaskSkills {
                     (s("piece_2"), s("piece_1")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: 0.057,
                         clear_dz_m: 0.097,
                         hover_dz_m: 0.11,
@@ -409,6 +422,7 @@ impl TaskSkills {
                     (s("piece_1"), s("base")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: 0.032,
                         clear_dz_m: 0.075,
                         hover_dz_m: 0.09,
@@ -469,6 +483,7 @@ impl TaskSkills {
                     (s("tool"), s("frame")),
                     PlaceSpec {
                         yaw_symmetry_rad: TAU,
+                        yaw_by_hand: false,
                         final_dz_m: 0.0,
                         clear_dz_m: 0.022,
                         hover_dz_m: 0.03,
@@ -498,6 +513,7 @@ impl TaskSkills {
                     (s("frame"), s("stand")),
                     PlaceSpec {
                         yaw_symmetry_rad: FRAC_PI_2,
+                        yaw_by_hand: false,
                         final_dz_m: 0.01625,
                         clear_dz_m: 0.18125,
                         hover_dz_m: 0.19,
@@ -727,7 +743,14 @@ impl PlaceSpec {
             let beyond = tcp.translation.x - goal.translation.x > 0.03;
             turn_cost(u, u_now) + if beyond { 3.0 } else { 0.0 } + extra(&goal)
         };
-        let yaw = candidates(yaw_of(target), self.yaw_symmetry_rad)
+        // The object yaw that puts the hand's x along the target's: the hand's yaw is the
+        // object's plus the grasp's turn about the (upright) object.
+        let base = if self.yaw_by_hand {
+            yaw_of(target) - wrap(yaw_of(&(object * object_to_tcp)) - yaw_now)
+        } else {
+            yaw_of(target)
+        };
+        let yaw = candidates(base, self.yaw_symmetry_rad)
             .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
             .unwrap_or(yaw_now);
         at(yaw + aim_yaw)
@@ -821,6 +844,45 @@ mod tests {
                 "yaw {nut_yaw}: hand beyond the peg"
             );
             assert!((goal.translation.z - 0.16).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_round_pod_is_turned_by_the_hand_not_by_its_own_yaw() {
+        let task = hitl_core::task::builtin("coffee").unwrap().unwrap();
+        let skills = TaskSkills::for_task(&task).unwrap();
+        let place = *skills.place("coffee_pod", "coffee_machine").unwrap();
+        let machine_yaw = -FRAC_PI_2 / 3.0;
+        let machine = Pose::from_parts(
+            Translation3::new(0.56, -0.1, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), machine_yaw),
+        );
+        // Off the machine's x mod pi by this much, for the turn the hand needs.
+        let off = |yaw: f64| {
+            let d = wrap(yaw - machine_yaw).rem_euclid(PI);
+            d.min(PI - d)
+        };
+        // The planner's hand-off: the hand already along the machine (mod pi), the pod held
+        // at any turn about its axis.
+        for (hand_yaw, pod_turn) in [(machine_yaw, 1.2), (machine_yaw + PI, -1.5), (0.3, 0.4)] {
+            let tcp = top_down(Vector3::new(0.5, -0.05, 0.33), hand_yaw);
+            let pod = Pose::from_parts(
+                Translation3::new(0.5, -0.05, 0.30),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), hand_yaw + pod_turn),
+            );
+            let rel = pod.inverse() * tcp;
+            let goal = place.object_goal(&pod, &rel, &machine, 0.075, Vector3::zeros(), 0.0);
+            let hand = yaw_of(&(goal * rel));
+            assert!(off(hand) < 1e-9, "hand {hand} pod turn {pod_turn}");
+            // The pod's own yaw is left where the grasp puts it.
+            assert!(off(yaw_of(&goal) - pod_turn) < 1e-9);
+            // Matching the pod's yaw instead would have turned the hand.
+            let by_pod = PlaceSpec {
+                yaw_by_hand: false,
+                ..place
+            };
+            let goal = by_pod.object_goal(&pod, &rel, &machine, 0.075, Vector3::zeros(), 0.0);
+            assert!(off(yaw_of(&(goal * rel))) > 0.3, "pod turn {pod_turn}");
         }
     }
 
