@@ -154,6 +154,23 @@ pub fn standard_obs_keys(objects: usize, fixture_joints: usize) -> Vec<ObsKey> {
     keys
 }
 
+/// Offsets in the flat observation of `keys` of its quaternions (x, y, z, w): a 4-value key
+/// whose name ends in `_quat` (`robot0_eef_quat`), and the last 4 of each 7 of `object` (an
+/// object's position, then its quaternion). For [`model::ModelConfig::rot6d_at`].
+pub fn quaternion_offsets(keys: &[ObsKey]) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    for k in keys {
+        if k.name.ends_with("_quat") && k.dim == 4 {
+            out.push(at);
+        } else if k.name == "object" && k.dim % 7 == 0 {
+            out.extend((0..k.dim / 7).map(|i| at + 7 * i + 3));
+        }
+        at += k.dim;
+    }
+    out
+}
+
 /// Concatenates `values` in the order of `keys` into the flat observation a [`Policy`] takes.
 /// A missing key, a wrong dimension or a non-finite value is an error naming the key; keys
 /// that are not in `keys` are ignored.

@@ -41,6 +41,12 @@ pub struct ModelConfig {
     /// the log-likelihood's gradient then swamps the other components' (decision 0011).
     #[serde(default)]
     pub constant_actions: Vec<Option<f32>>,
+    /// Offsets in the flat observation of quaternions (x, y, z, w) that the network sees as
+    /// the first two columns of their rotation matrix (6 values, the same for q and −q, and
+    /// continuous where a quaternion's sign flips; decision 0013). Empty: the observation as
+    /// it is (robomimic's low-dim input).
+    #[serde(default)]
+    pub rot6d_at: Vec<usize>,
 }
 
 impl ModelConfig {
@@ -56,7 +62,26 @@ impl ModelConfig {
             min_std: 1e-4,
             eval_std: 1e-4,
             constant_actions: Vec::new(),
+            rot6d_at: Vec::new(),
         }
+    }
+
+    /// The network's input size: `obs_dim`, 2 more per quaternion in `rot6d_at`.
+    pub fn input_dim(&self) -> usize {
+        self.obs_dim + 2 * self.rot6d_at.len()
+    }
+
+    /// Appends the network's input for one flat observation `obs` (`obs_dim` values) to `out`:
+    /// `obs` with each quaternion of `rot6d_at` replaced by its rotation matrix's first two
+    /// columns (the quaternion normalized first; a zero one gives the identity's).
+    pub fn features_into(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let mut from = 0;
+        for &at in &self.rot6d_at {
+            out.extend_from_slice(&obs[from..at]);
+            out.extend_from_slice(&rot6d(&obs[at..at + 4]));
+            from = at + 4;
+        }
+        out.extend_from_slice(&obs[from..self.obs_dim]);
     }
 
     /// 1 for each action component in the loss, 0 for the constant ones.
@@ -89,6 +114,16 @@ impl ModelConfig {
         if !(self.min_std >= 0.0 && self.eval_std > 0.0) {
             return bad("min_std/eval_std", "must be non-negative / positive");
         }
+        let mut end = 0;
+        for &at in &self.rot6d_at {
+            if at < end || at + 4 > self.obs_dim {
+                return bad(
+                    "rot6d_at",
+                    "offsets must increase by at least 4 and leave 4 values before obs_dim",
+                );
+            }
+            end = at + 4;
+        }
         if !self.constant_actions.is_empty() {
             if self.constant_actions.len() != self.action_dim {
                 return bad(
@@ -113,7 +148,7 @@ impl ModelConfig {
         let (h, k, a) = (self.hidden, self.modes, self.action_dim);
         let mut v = Vec::new();
         for l in 0..self.layers {
-            let input = if l == 0 { self.obs_dim } else { h };
+            let input = if l == 0 { self.input_dim() } else { h };
             v.push((format!("rnn.weight_ih_l{l}"), vec![4 * h, input]));
             v.push((format!("rnn.weight_hh_l{l}"), vec![4 * h, h]));
             v.push((format!("rnn.bias_ih_l{l}"), vec![4 * h]));
@@ -133,6 +168,24 @@ impl ModelConfig {
             .map(|(_, s)| s.iter().product::<usize>())
             .sum()
     }
+}
+
+/// The first two columns of the rotation matrix of the quaternion `q` (x, y, z, w), column by
+/// column; `q` is normalized (a zero or non-finite one gives the identity's columns).
+pub fn rot6d(q: &[f32]) -> [f32; 6] {
+    let n = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if !(n > 0.0 && n.is_finite()) {
+        return [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    }
+    let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
+    [
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y + w * z),
+        2.0 * (x * z - w * y),
+        2.0 * (x * y - w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z + w * x),
+    ]
 }
 
 /// The parameters, as flat `f32` vectors in [`ModelConfig::param_specs`] order.
@@ -358,6 +411,45 @@ mod tests {
             modes: 3,
             seq_len: 4,
             ..ModelConfig::robomimic(5)
+        }
+    }
+
+    #[test]
+    fn rot6d_is_the_rotation_matrix_columns_and_the_same_for_minus_q() {
+        let close = |a: [f32; 6], b: [f32; 6]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6);
+        assert!(close(rot6d(&[0.0, 0.0, 0.0, 1.0]), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]));
+        // A quarter turn about z: x goes to y, y to -x.
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        assert!(close(rot6d(&[0.0, 0.0, s, s]), [0.0, 1.0, 0.0, -1.0, 0.0, 0.0]));
+        // A half turn about x (a hand pointing down): y goes to -y.
+        assert!(close(rot6d(&[1.0, 0.0, 0.0, 0.0]), [1.0, 0.0, 0.0, 0.0, -1.0, 0.0]));
+        let q = [0.3, -0.5, 0.1, 0.8];
+        assert!(close(rot6d(&q), rot6d(&q.map(|v: f32| -v))));
+        // Not normalized: the same rotation.
+        assert!(close(rot6d(&q), rot6d(&q.map(|v: f32| 3.0 * v))));
+        assert!(close(rot6d(&[0.0; 4]), rot6d(&[0.0, 0.0, 0.0, 1.0])));
+
+        let cfg = ModelConfig {
+            rot6d_at: vec![1, 6],
+            ..ModelConfig::robomimic(11)
+        };
+        cfg.validate().unwrap();
+        assert_eq!(cfg.input_dim(), 15);
+        let obs: Vec<f32> = vec![9.0, 0.0, 0.0, 0.0, 1.0, 7.0, 1.0, 0.0, 0.0, 0.0, 5.0];
+        let mut x = vec![-1.0];
+        cfg.features_into(&obs, &mut x);
+        assert_eq!(
+            x,
+            [-1.0, 9.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 7.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 5.0]
+        );
+        for bad in [vec![1, 4], vec![8], vec![6, 1]] {
+            let e = ModelConfig {
+                rot6d_at: bad,
+                ..cfg.clone()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(e.to_string().contains("rot6d_at"), "{e}");
         }
     }
 

@@ -95,7 +95,7 @@ impl Policy {
         };
         let mut layers = Vec::with_capacity(cfg.layers);
         for l in 0..cfg.layers {
-            let input = if l == 0 { cfg.obs_dim } else { hsz };
+            let input = if l == 0 { cfg.input_dim() } else { hsz };
             let wih = get(&format!("rnn.weight_ih_l{l}"));
             let whh = get(&format!("rnn.weight_hh_l{l}"));
             let mut w = Vec::with_capacity(4 * hsz * (input + hsz));
@@ -114,7 +114,7 @@ impl Policy {
         head_w.extend_from_slice(get("decoder.logits.weight"));
         let mut head_b = get("decoder.mean.bias").to_vec();
         head_b.extend_from_slice(get("decoder.logits.bias"));
-        let max_in = cfg.obs_dim.max(hsz) + hsz;
+        let max_in = cfg.input_dim().max(hsz) + hsz;
         let seed = meta.seed;
         Ok(Policy {
             h: vec![vec![0.0; hsz]; cfg.layers],
@@ -211,7 +211,7 @@ impl Policy {
         for l in 0..self.layers.len() {
             self.x.clear();
             if l == 0 {
-                self.x.extend_from_slice(obs);
+                self.cfg.features_into(obs, &mut self.x);
             } else {
                 self.x.extend_from_slice(&self.h[l - 1]);
             }

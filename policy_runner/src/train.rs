@@ -10,7 +10,7 @@ use std::time::Instant;
 use candle_core::{Device, Tensor, Var};
 
 use crate::checkpoint::{self, AdamState, CheckpointMeta, LossRecord, SamplerState};
-use crate::data::{make_batch, windows, Dataset, Window};
+use crate::data::{make_batch, windows, Dataset, Demo, Window};
 use crate::model::{self, ModelConfig, Params};
 use crate::rng::{Rng, STREAM_EPOCH0};
 use crate::{Error, ACTION_DIM};
@@ -162,6 +162,8 @@ pub struct Trainer {
     step: u64,
     sampler: SamplerState,
     windows: Vec<Window>,
+    /// The train and validation demos as the network sees them ([`ModelConfig::features_into`]).
+    inputs: [Vec<Demo>; 2],
     perm: Vec<u32>,
     losses: Vec<LossRecord>,
     git_commit: String,
@@ -208,6 +210,18 @@ impl Trainer {
             v: params.data.iter().map(|d| vec![0.0; d.len()]).collect(),
         };
         let windows = windows(&data.train);
+        let inputs = [&data.train, &data.valid].map(|demos| {
+            demos
+                .iter()
+                .map(|d| {
+                    let mut obs = Vec::with_capacity(d.len * model.input_dim());
+                    for s in d.obs.chunks_exact(model.obs_dim) {
+                        model.features_into(s, &mut obs);
+                    }
+                    Demo { obs, ..d.clone() }
+                })
+                .collect()
+        });
         Ok(Trainer {
             model,
             config,
@@ -217,6 +231,7 @@ impl Trainer {
             step: 0,
             sampler: SamplerState::default(),
             windows,
+            inputs,
             perm: Vec::new(),
             losses: Vec::new(),
             git_commit,
@@ -316,8 +331,8 @@ impl Trainer {
     pub fn train_step(&mut self) -> Result<f32, Error> {
         let t0 = Instant::now();
         let w = self.next_windows();
-        let (t, b, d) = (self.model.seq_len, w.len(), self.model.obs_dim);
-        let batch = make_batch(&self.data.train, &w, t, d);
+        let (t, b, d) = (self.model.seq_len, w.len(), self.model.input_dim());
+        let batch = make_batch(&self.inputs[0], &w, t, d);
         let dev = Device::Cpu;
         let obs = Tensor::from_vec(batch.obs, (t * b, d), &dev)?;
         let act = Tensor::from_vec(batch.actions, (t * b, ACTION_DIM), &dev)?;
@@ -380,13 +395,13 @@ impl Trainer {
         if self.data.valid.is_empty() {
             return Ok(None);
         }
-        let all = windows(&self.data.valid);
+        let all = windows(&self.inputs[1]);
         let p = self.params.tensors()?;
-        let (t, d) = (self.model.seq_len, self.model.obs_dim);
+        let (t, d) = (self.model.seq_len, self.model.input_dim());
         let mut sum = 0.0;
         for chunk in all.chunks(self.config.batch) {
             let b = chunk.len();
-            let batch = make_batch(&self.data.valid, chunk, t, d);
+            let batch = make_batch(&self.inputs[1], chunk, t, d);
             let obs = Tensor::from_vec(batch.obs, (t * b, d), &Device::Cpu)?;
             let act = Tensor::from_vec(batch.actions, (t * b, ACTION_DIM), &Device::Cpu)?;
             let l = model::loss(&self.model, &p, &obs, &act, t, b)?.to_scalar::<f32>()?;

@@ -529,3 +529,69 @@ fn reads_a_numpy_savez_file() {
     let e = Dataset::load(&p, "square").unwrap_err().to_string();
     assert!(e.contains("env_name") && e.contains("coffee"), "{e}");
 }
+
+/// `--rotations rot6d`: the quaternions of the observation enter the network as the first two
+/// columns of their rotation matrix, in training and in the deployed policy alike; a quaternion
+/// whose sign flipped (the same rotation; between Coffee demos the pod's did) then gives the
+/// same action, where the raw quaternion input does not.
+#[test]
+fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut spec = Spec::new(6);
+    spec.steps = 20;
+    let data = load(tmp.path(), &spec);
+    let offsets = policy_runner::quaternion_offsets(&data.obs_keys);
+    // robot0_eef_quat after the position, the object's after its position.
+    assert_eq!(offsets, vec![3, 12]);
+    let obs_dim = data.obs_dim();
+    let mut cks = Vec::new();
+    for (name, rot6d_at) in [("raw", Vec::new()), ("rot6d", offsets.clone())] {
+        let (mut m, tc) = learnable(obs_dim, 200);
+        m.rot6d_at = rot6d_at;
+        let mut t = Trainer::new(load(tmp.path(), &spec), m, tc, "test".into()).unwrap();
+        let mut losses = Vec::new();
+        t.run(&tmp.path().join(name), |p| losses.push(p.loss))
+            .unwrap();
+        let (first, last): (f32, f32) = (losses[..20].iter().sum(), losses[180..].iter().sum());
+        assert!(last < first, "{name}: loss {first} → {last}");
+        cks.push(tmp.path().join(name).join("last.safetensors"));
+    }
+    let (meta, params) = policy_runner::checkpoint::load(&cks[1]).unwrap();
+    let cfg = meta.model.clone();
+    assert_eq!(cfg.rot6d_at, offsets);
+    assert_eq!(cfg.input_dim(), obs_dim + 4);
+    let mut p = Policy::load(&cks[1]).unwrap();
+    assert_eq!(p.obs_dim(), obs_dim);
+    let mut obs: Vec<f32> = (0..obs_dim).map(|i| 0.1 + 0.01 * i as f32).collect();
+    let q = [0.2f32, -0.4, 0.5, 0.6];
+    let n = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+    for (i, v) in q.iter().enumerate() {
+        obs[12 + i] = v / n;
+    }
+    // The deployed policy's first step equals the training forward on the features.
+    let mut x = Vec::new();
+    cfg.features_into(&obs, &mut x);
+    assert_eq!(x.len(), obs_dim + 4);
+    let o = Tensor::from_vec(x, (1, cfg.input_dim()), &Device::Cpu).unwrap();
+    let h = model::rnn_forward(&cfg, &params.tensors().unwrap(), &o, 1, 1).unwrap();
+    let (mean, _, _) = model::gmm_head(&cfg, &params.tensors().unwrap(), &h).unwrap();
+    let mean = mean.to_vec3::<f32>().unwrap();
+    p.reset();
+    let d = p.distribution(&obs).unwrap();
+    for j in 0..7 {
+        assert!((d.means[0][j] - mean[0][0][j]).abs() < 1e-5, "{j}");
+    }
+    // -q is q's rotation: the same mixture with rot6d, another one with the raw input.
+    let mut flipped = obs.clone();
+    for v in &mut flipped[12..16] {
+        *v = -*v;
+    }
+    for (ck, same) in [(&cks[1], true), (&cks[0], false)] {
+        let mut p = Policy::load(ck).unwrap();
+        p.reset();
+        let a = p.distribution(&obs).unwrap();
+        p.reset();
+        let b = p.distribution(&flipped).unwrap();
+        assert_eq!(a == b, same, "{}", ck.display());
+    }
+}

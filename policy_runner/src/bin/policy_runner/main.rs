@@ -93,6 +93,20 @@ struct TrainArgs {
     /// Learn every action component, however constant (robomimic's way).
     #[arg(long, conflicts_with = "hold_action_std")]
     learn_constant_actions: bool,
+    /// How the network sees the observation's quaternions (the end effector's, each
+    /// object's): `quaternion`, as they are (robomimic), or `rot6d`, the first two columns of
+    /// their rotation matrix (the same for q and -q, continuous; decision 0013).
+    #[arg(long, value_enum, default_value_t = Rotations::Quaternion)]
+    rotations: Rotations,
+}
+
+/// `train --rotations`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Rotations {
+    /// The quaternions as they are.
+    Quaternion,
+    /// Six values per rotation.
+    Rot6d,
 }
 
 /// The action components, in the exporter's order.
@@ -212,6 +226,10 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
                 layers: a.layers,
                 modes: a.modes,
                 seq_len: a.seq_len,
+                rot6d_at: match a.rotations {
+                    Rotations::Quaternion => Vec::new(),
+                    Rotations::Rot6d => policy_runner::quaternion_offsets(&data.obs_keys),
+                },
                 ..ModelConfig::robomimic(data.obs_dim())
             };
             Trainer::new(data, model, tc, commit)?
@@ -231,6 +249,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         trainer.model.param_count(),
         threads
     );
+    if !trainer.model.rot6d_at.is_empty() {
+        eprintln!(
+            "policy_runner train: the quaternions at {:?} enter the network as 6 values each (--rotations rot6d)",
+            trainer.model.rot6d_at
+        );
+    }
     let held: Vec<String> = trainer
         .model
         .constant_actions
