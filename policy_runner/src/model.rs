@@ -417,12 +417,21 @@ mod tests {
     #[test]
     fn rot6d_is_the_rotation_matrix_columns_and_the_same_for_minus_q() {
         let close = |a: [f32; 6], b: [f32; 6]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-6);
-        assert!(close(rot6d(&[0.0, 0.0, 0.0, 1.0]), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]));
+        assert!(close(
+            rot6d(&[0.0, 0.0, 0.0, 1.0]),
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        ));
         // A quarter turn about z: x goes to y, y to -x.
         let s = std::f32::consts::FRAC_1_SQRT_2;
-        assert!(close(rot6d(&[0.0, 0.0, s, s]), [0.0, 1.0, 0.0, -1.0, 0.0, 0.0]));
+        assert!(close(
+            rot6d(&[0.0, 0.0, s, s]),
+            [0.0, 1.0, 0.0, -1.0, 0.0, 0.0]
+        ));
         // A half turn about x (a hand pointing down): y goes to -y.
-        assert!(close(rot6d(&[1.0, 0.0, 0.0, 0.0]), [1.0, 0.0, 0.0, 0.0, -1.0, 0.0]));
+        assert!(close(
+            rot6d(&[1.0, 0.0, 0.0, 0.0]),
+            [1.0, 0.0, 0.0, 0.0, -1.0, 0.0]
+        ));
         let q = [0.3, -0.5, 0.1, 0.8];
         assert!(close(rot6d(&q), rot6d(&q.map(|v: f32| -v))));
         // Not normalized: the same rotation.

@@ -252,6 +252,11 @@ pub mod process {
             }
         }
 
+        /// Its process id.
+        pub fn pid(&self) -> Pid {
+            self.pid
+        }
+
         /// Sends SIGTERM (a clean shutdown request).
         pub fn terminate(&self) {
             // The process may have exited already; then there is nothing to stop.

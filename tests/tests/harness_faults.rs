@@ -5,6 +5,10 @@
 //! - operator input stops mid-segment (the scripted operator process dies): the arm halts
 //!   within 0.2 s; when input resumes (the harness, with `--respawn`, starts a new operator) the
 //!   segment continues and the episode succeeds;
+//! - reliable camera readers subscribe (the cloud takes 0.2 s to render) and then stop
+//!   acknowledging (SIGSTOPped, as a recorder stalled on a busy host): the simulator's
+//!   `joint_states` keep their rate and gaps (issue 15; the cameras render and write on their
+//!   own threads);
 //! - the planner is killed mid-run (`--respawn --respawn-delay-s 2`): the episodes that need a
 //!   plan while it is down end TAMP_FAILURE (not lost), and the run carries on once it is back.
 //!
@@ -14,7 +18,7 @@
 //! run --workspace` builds them). Run:
 //! `scripts/netns-run cargo nextest run -p tests --test harness_faults`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use hitl_ros::config::{init_from, NodeSpec, Startup};
@@ -22,6 +26,7 @@ use hitl_ros::node::RosNode;
 use hitl_ros::qos;
 use hitl_tamp_msgs::msg;
 use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::geometry_msgs::msg::PoseStamped;
+use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::sensor_msgs::msg::JointState;
 use hitl_tamp_msgs::RosMessage;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -106,7 +111,7 @@ fn last_json(stdout: &[String]) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("final line {line:?}: {e}"))
 }
 
-fn episodes(out: &std::path::Path) -> Vec<serde_json::Value> {
+fn episodes(out: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(out.join("episodes.jsonl"))
         .expect("episodes.jsonl")
         .lines()
@@ -368,4 +373,122 @@ fn a_killed_planner_gives_tamp_failures_until_it_is_back_and_the_run_carries_on(
     assert!(outcomes.contains(&"TAMP_FAILURE"), "{outcomes:?}");
     assert!(f.status.success(), "{}: {}", f.status, f.stderr);
     let _ = std::fs::remove_dir_all(out);
+}
+
+/// `joint_states` received within `window`: the count and the longest gap between two.
+fn joint_states_for(sub: &Subscription<JointState>, window: Duration) -> (usize, Duration) {
+    while sub.take().ok().flatten().is_some() {}
+    let t0 = Instant::now();
+    let (mut n, mut last, mut gap) = (0, t0, Duration::ZERO);
+    while t0.elapsed() < window {
+        match sub.take() {
+            Ok(Some(_)) => {
+                let now = Instant::now();
+                gap = gap.max(now - last);
+                last = now;
+                n += 1;
+            }
+            _ => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    (n, gap.max(last.elapsed()))
+}
+
+/// Issue 15: `joint_states` and the control loop never wait behind the cameras. Rendering a
+/// 640×480 cloud takes the simulator about 0.2 s; with the render and write on the control
+/// thread (the state before the fix, re-created to check this test: it fails with a 335 ms
+/// gap against 60 ms without readers) `joint_states` stalls whenever a cloud falls due. A
+/// reliable reader that stops acknowledging (a recorder stalled on a busy host, SIGSTOPped
+/// here) may make a write wait up to `qos::WHEN_FULL` (100 ms); measured, rustdds' writers did
+/// not block on it, and the test keeps it so. With the cameras on their own threads, the
+/// longest gap with reliable readers of the cloud and both images, reading and then stopped,
+/// stays within 100 ms of the gap without any camera reader, and the rate holds.
+#[test]
+fn joint_states_keep_their_rate_while_camera_readers_read_and_stall() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let mut node = peer();
+    let js: Subscription<JointState> = node
+        .create_subscription(
+            "/robot_0/joint_states",
+            MessageTypeName::new("sensor_msgs", "JointState"),
+            &qos::sensor(),
+        )
+        .unwrap();
+    let bins = tests::binaries::beside_harness(&harness(), &["sim_robot"]);
+    let ns = ["--ros-args", "-r", "__ns:=/robot_0"];
+    let sim = NodeProcess::spawn(
+        "sim_robot",
+        &bins.join("sim_robot"),
+        &[&ns[..], &["-p", "task:=square"]].concat(),
+        &[],
+    );
+    let t0 = Instant::now();
+    while js.take().ok().flatten().is_none() {
+        assert!(
+            t0.elapsed() < STEP,
+            "no joint_states; sim_robot:\n{}",
+            sim.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let window = Duration::from_secs(3);
+    let (alone, gap_alone) = joint_states_for(&js, window);
+    let mut readers: Vec<NodeProcess> = [
+        ("camera/front/points", "PointCloud2"),
+        ("camera/front/image_raw", "Image"),
+        ("camera/wrist/image_raw", "Image"),
+    ]
+    .iter()
+    .map(|(topic, ty)| {
+        let (topic, ty) = (format!("topic:={topic}"), format!("type:={ty}"));
+        NodeProcess::spawn(
+            "camera_reader",
+            Path::new(env!("CARGO_BIN_EXE_dds_fixture")),
+            &[
+                "camera-reader",
+                ns[0],
+                ns[1],
+                ns[2],
+                "-p",
+                &topic,
+                "-p",
+                &ty,
+            ],
+            &[],
+        )
+    })
+    .collect();
+    for r in &mut readers {
+        r.wait_for_stderr("ready: received", STEP);
+    }
+    let (reading, gap_reading) = joint_states_for(&js, window);
+    for r in &readers {
+        kill(r.pid(), Signal::SIGSTOP).unwrap();
+    }
+    let (stopped, gap_stopped) = joint_states_for(&js, window);
+    for r in &readers {
+        kill(r.pid(), Signal::SIGCONT).unwrap();
+    }
+    eprintln!(
+        "joint_states in {window:?}: {alone} (longest gap {gap_alone:?}) without camera readers, \
+         {reading} ({gap_reading:?}) with them reading, {stopped} ({gap_stopped:?}) with them stopped"
+    );
+    let limit = gap_alone + Duration::from_millis(100);
+    for (what, n, gap) in [
+        ("reading", reading, gap_reading),
+        ("stopped", stopped, gap_stopped),
+    ] {
+        assert!(
+            gap < limit,
+            "a {gap:?} gap in joint_states with the camera readers {what} ({gap_alone:?} without)"
+        );
+        assert!(
+            n * 10 >= alone * 7,
+            "joint_states fell from {alone} to {n} in {window:?} with the camera readers {what}"
+        );
+    }
+    for r in &readers {
+        r.terminate();
+    }
+    sim.terminate();
 }

@@ -9,6 +9,8 @@
 //! dds_fixture discover        prints the DDS topic names seen once `expect` is among them
 //! dds_fixture param-client    sets one parameter of another node (`ros2 param set`), then
 //!                             reads it back; prints both answers as JSON
+//! dds_fixture camera-reader   reads images or clouds on `topic` with a reliable reader until
+//!                             SIGTERM (a test SIGSTOPs it: a reader that stops acknowledging)
 //! ```
 //!
 //! Every mode takes `--ros-args` (namespace, remaps, parameters; see `--help` per mode).
@@ -96,7 +98,14 @@ fn spec(mode: &str) -> Result<NodeSpec> {
                 ParamDecl::string("name", "rate_hz").describe("Parameter to set."),
                 ParamDecl::string("value", "1.0").describe("The value, in YAML."),
             ]),
-        other => bail!("unknown mode `{other}`; modes: reset-server, reset-client, episode-server, episode-client, discover, param-client"),
+        "camera-reader" => NodeSpec::new("camera_reader", "Reads sensor_msgs/Image or PointCloud2 on `topic` with a reliable reader (sensor QoS) until SIGTERM; `ready: received` on stderr after the first message.")
+            .usage(&usage)
+            .params([
+                timeout_param(),
+                ParamDecl::string("topic", "camera/front/image_raw").describe("The topic."),
+                ParamDecl::string("type", "Image").one_of(&["Image", "PointCloud2"]).describe("Its sensor_msgs type."),
+            ]),
+        other => bail!("unknown mode `{other}`; modes: reset-server, reset-client, episode-server, episode-client, discover, param-client, camera-reader"),
     })
 }
 
@@ -330,6 +339,45 @@ fn episode_client(mut node: RosNode) -> Result<Done> {
     })
 }
 
+fn camera_reader(mut node: RosNode, stop: &Receiver<()>) -> Result<Done> {
+    use hitl_tamp_msgs::ros2_interfaces_jazzy_serde::sensor_msgs::msg::{Image, PointCloud2};
+    let topic = node.params().str("topic")?.to_owned();
+    let ty = node.params().str("type")?.to_owned();
+    let type_name = ros2_client::MessageTypeName::new("sensor_msgs", &ty);
+    if ty == "Image" {
+        let sub = node.create_subscription::<Image>(&topic, type_name, &qos::sensor())?;
+        read_until_stopped(&node, sub, stop)
+    } else {
+        let sub = node.create_subscription::<PointCloud2>(&topic, type_name, &qos::sensor())?;
+        read_until_stopped(&node, sub, stop)
+    }
+}
+
+fn read_until_stopped<M: 'static + serde::de::DeserializeOwned>(
+    node: &RosNode,
+    sub: ros2_client::Subscription<M>,
+    stop: &Receiver<()>,
+) -> Result<Done> {
+    let mut timer = deadline(node.config())?;
+    smol::block_on(async {
+        let mut stream = std::pin::pin!(sub.async_stream());
+        let mut stop = std::pin::pin!(stop.recv().fuse());
+        let mut first = true;
+        loop {
+            futures::select! {
+                m = stream.select_next_some() => {
+                    m.context("reading a message")?;
+                    if std::mem::take(&mut first) {
+                        eprintln!("ready: received");
+                    }
+                }
+                _ = stop => return Ok(Done::Ok),
+                _ = timer => return Ok(Done::TimedOut("no SIGTERM within timeout_s".into())),
+            }
+        }
+    })
+}
+
 fn discover(node: RosNode) -> Result<Done> {
     let expect = node.params().str("expect")?.to_owned();
     let mut timer = deadline(node.config())?;
@@ -420,7 +468,7 @@ fn param_client(mut node: RosNode) -> Result<Done> {
 fn run() -> Result<Done> {
     let mode = std::env::args().nth(1).unwrap_or_default();
     if mode.is_empty() || mode == "--help" || mode == "-h" {
-        println!("Usage: dds_fixture MODE [--ros-args ...]; MODE is reset-server, reset-client, episode-server, episode-client or discover; dds_fixture MODE --help for its parameters.");
+        println!("Usage: dds_fixture MODE [--ros-args ...]; MODE is reset-server, reset-client, episode-server, episode-client, discover, param-client or camera-reader; dds_fixture MODE --help for its parameters.");
         return Ok(Done::Ok);
     }
     let spec = spec(&mode)?;
@@ -445,6 +493,7 @@ fn run() -> Result<Done> {
         "episode-server" => episode_server(node, &stop),
         "episode-client" => episode_client(node),
         "param-client" => param_client(node),
+        "camera-reader" => camera_reader(node, &stop),
         _ => discover(node),
     }
 }
