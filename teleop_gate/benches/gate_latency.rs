@@ -100,6 +100,7 @@ fn main() {
         p.phase() == Some(msg::RobotStatus::IDLE)
     });
     let id = peer.send_goal(goal("square", RunEpisodeGoal::HUMAN, 3600.0));
+    let (cpu0_s, wall0) = (cpu_s(gate.pid()), Instant::now());
 
     let mut switch_segment = Vec::new();
     let mut switch_osc = Vec::new();
@@ -159,6 +160,7 @@ fn main() {
             eprintln!("progress: {} of {cycles} cycles", cycle + 1);
         }
     }
+    let gate_cpu = (cpu_s(gate.pid()) - cpu0_s) / wall0.elapsed().as_secs_f64();
     peer.cancel(id);
     let _ = peer.result(id, STEP);
     for p in [&gate, &sim] {
@@ -183,9 +185,29 @@ fn main() {
         twist.len()
     );
     println!(
-        "{{\"bench\": \"teleop_gate_latency\", \"cycles\": {cycles}, \"tamp_end_to_human_start\": {}, \"tamp_end_to_first_osc_command\": {}, \"twist_to_osc_command\": {}, \"twists_not_seen_within_200ms\": {lost}}}",
+        "teleop_gate CPU: {:.1} % of a core over the cycles (TAMP motion and streaming)",
+        100.0 * gate_cpu
+    );
+    println!(
+        "{{\"bench\": \"teleop_gate_latency\", \"cycles\": {cycles}, \"tamp_end_to_human_start\": {}, \"tamp_end_to_first_osc_command\": {}, \"twist_to_osc_command\": {}, \"twists_not_seen_within_200ms\": {lost}, \"gate_cpu_fraction\": {gate_cpu:.4}}}",
         stats(&switch_segment),
         stats(&switch_osc),
         stats(&twist)
     );
+}
+
+/// CPU seconds (user + system) the process `pid` has used, from `/proc/PID/stat`.
+fn cpu_s(pid: impl std::fmt::Display) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command (which is in parentheses and may hold spaces): utime and stime
+    // are the 12th and 13th.
+    let after = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+    let f: Vec<f64> = after
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    // Clock ticks: 100 per second on Linux.
+    f.iter().sum::<f64>() / 100.0
 }

@@ -34,7 +34,10 @@ use tests::process::NodeProcess;
 
 /// The gate binary of this package.
 pub fn gate_bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_teleop_gate"))
+    std::env::var_os("TELEOP_GATE_BIN").map_or_else(
+        || PathBuf::from(env!("CARGO_BIN_EXE_teleop_gate")),
+        PathBuf::from,
+    )
 }
 
 /// The `sim_robot` binary: `$SIM_ROBOT_BIN`, else `target/<profile>/sim_robot` beside this test

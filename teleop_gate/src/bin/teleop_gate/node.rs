@@ -14,8 +14,8 @@
 //!   the segment; then `/fleet/release` and a replan;
 //! - publishes `segment` events, `/fleet/heartbeat` (5 Hz), action feedback, and the result.
 //!
-//! One loop, polled every millisecond: no callbacks, so every input becomes a library event in
-//! arrival order, stamped with the node's clock (`use_sim_time` follows `/clock`). Run with
+//! One loop, run when a command arrives and at least every millisecond (`Wakeups`): no
+//! callbacks, so every input becomes a library event in arrival order, stamped with the node's clock (`use_sim_time` follows `/clock`). Run with
 //! `--help` for the parameters. Everything that opens DDS in tests runs in a private network
 //! namespace.
 
@@ -58,11 +58,10 @@ use teleop_gate::{
     Phase, SafetyConfig, SegmentKind, Source, Twist, WorkspaceBox,
 };
 
-/// How often the loop polls its inputs.
+/// The loop's longest wait: it runs when a command arrives (operator or policy twist,
+/// gripper, segment done: [`Wakeups`]) and at least this often (sensors, services, the action,
+/// timers).
 const POLL_PERIOD: Duration = Duration::from_millis(1);
-/// How often it polls while the operator or a policy controls the robot (one robot per operator
-/// at a time): twist forwarding waits at most this plus DDS.
-const POLL_PERIOD_STREAMING: Duration = Duration::from_micros(200);
 /// How often an unanswered `reset` is sent again, s.
 const RESET_RESEND_S: f64 = 1.0;
 /// Finished goals kept for late result requests.
@@ -1543,14 +1542,6 @@ impl Gate {
         self.on_timers(now);
     }
 
-    /// The loop's sleep: short while commands are streamed through the gate.
-    fn poll_period(&self) -> Duration {
-        match self.run.as_ref().map(|r| r.episode.phase()) {
-            Some(Phase::Human | Phase::Policy) => POLL_PERIOD_STREAMING,
-            _ => POLL_PERIOD,
-        }
-    }
-
     /// On shutdown: stop the robot and give the operator back (as a cancel would).
     fn shutdown(&mut self) {
         if self.run.is_some() {
@@ -1616,9 +1607,10 @@ fn run() -> Result<ExitCode> {
         gate.robot,
         p.bool("use_sim_time")?
     );
+    let mut wakeups = Wakeups::new(&mut gate.io)?;
     while !stop.load(Ordering::SeqCst) {
         gate.spin_once();
-        std::thread::sleep(gate.poll_period());
+        wakeups.wait(POLL_PERIOD);
     }
     gate.shutdown();
     // Let the last commands, the release and the result leave before the participant closes.
@@ -1629,6 +1621,55 @@ fn run() -> Result<ExitCode> {
     }
     log::info!("{} stopping", config.fully_qualified_name());
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the loop waits on (issue 15): the command readers, registered with one `mio` poll.
+/// A twist is forwarded as soon as it arrives, and between commands the loop wakes once per
+/// [`POLL_PERIOD`] instead of polling every 0.2 ms while streaming (5000 wake-ups a second per
+/// robot). Edge-triggered: `spin_once` drains every reader, and the timeout bounds any
+/// readiness a reader reported before it was drained.
+struct Wakeups {
+    poll: mio::Poll,
+    events: mio::Events,
+}
+
+impl Wakeups {
+    fn new(io: &mut Io) -> Result<Self> {
+        use mio::{Interest, Token};
+        let poll = mio::Poll::new().context("creating the loop's poll")?;
+        let registry = poll.registry();
+        let what = "registering a command reader with the loop's poll";
+        registry
+            .register(&mut io.teleop_twist, Token(0), Interest::READABLE)
+            .context(what)?;
+        registry
+            .register(&mut io.policy_twist, Token(1), Interest::READABLE)
+            .context(what)?;
+        registry
+            .register(&mut io.teleop_gripper, Token(2), Interest::READABLE)
+            .context(what)?;
+        registry
+            .register(&mut io.policy_gripper, Token(3), Interest::READABLE)
+            .context(what)?;
+        registry
+            .register(&mut io.teleop_done, Token(4), Interest::READABLE)
+            .context(what)?;
+        Ok(Self {
+            poll,
+            events: mio::Events::with_capacity(16),
+        })
+    }
+
+    /// Until a command reader has data, at most `timeout` (a signal ends it early: the loop
+    /// then checks its stop flag).
+    fn wait(&mut self, timeout: Duration) {
+        if let Err(e) = self.poll.poll(&mut self.events, Some(timeout)) {
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                log::warn!("the loop's poll failed ({e}); sleeping instead");
+                std::thread::sleep(timeout);
+            }
+        }
+    }
 }
 
 /// The node's entry point (called by `main.rs`).
