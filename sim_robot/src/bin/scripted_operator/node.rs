@@ -234,11 +234,11 @@ fn spec() -> NodeSpec {
             .format(StringFormat::Topic)
             .read_only()
             .describe("the robots' object-pose topic the human looks at (under /<robot>/): the sim's true poses; objects/ground_truth gives it the planner's noisy view"),
-        ParamDecl::double("poll_period_s", 0.001)
+        ParamDecl::double("poll_period_s", 0.02)
             .units("s")
             .range_f64(0.0001, 0.05)
             .read_only()
-            .describe("how often the node looks for new messages (wall clock)"),
+            .describe("the longest wait for new messages (wall clock); the node wakes as soon as /fleet/status or a robot's task_state arrives"),
     ];
     for m in model_params() {
         let mut p = ParamDecl::double(m.name, m.default_value())
@@ -284,7 +284,14 @@ struct RobotIo {
 }
 
 impl RobotIo {
-    fn open(node: &mut RosNode, robot: &str, objects_topic: &str) -> Result<Self> {
+    /// The robot's topics; its `task_state` (a new control step) wakes the loop's `poll`.
+    fn open(
+        node: &mut RosNode,
+        robot: &str,
+        objects_topic: &str,
+        poll: &mio::Poll,
+        token: mio::Token,
+    ) -> Result<Self> {
         let sensor = qos::sensor();
         let topic = |name: &str| format!("/{robot}/{name}");
         Ok(Self {
@@ -312,6 +319,14 @@ impl RobotIo {
             last_opening_m: None,
             last_objects: None,
             last_task: None,
+        })
+        .and_then(|mut io: Self| {
+            poll.registry()
+                .register(&mut io.task_state, token, mio::Interest::READABLE)
+                .with_context(|| {
+                    format!("registering {robot}'s task_state with the loop's poll")
+                })?;
+            Ok(io)
         })
     }
 
@@ -427,7 +442,7 @@ fn run() -> Result<ExitCode> {
     let seed = u64::try_from(p.i64("seed")?)?;
     let rate_hz = p.f64("robot_control_rate_hz")?;
     let frame = p.str("base_frame_id")?.to_string();
-    let poll = Duration::from_secs_f64(p.f64("poll_period_s")?);
+    let poll_period = Duration::from_secs_f64(p.f64("poll_period_s")?);
     let objects_topic = p.str("objects_topic")?.trim_start_matches('/').to_string();
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -465,6 +480,15 @@ fn run() -> Result<ExitCode> {
         config.fully_qualified_name()
     );
 
+    // The loop waits on /fleet/status and each robot's task_state (issue 15: no busy polling),
+    // at most `poll_period_s`; edge-triggered, every reader is drained on each pass.
+    let mut poll = mio::Poll::new().context("creating the loop's poll")?;
+    let mut events = mio::Events::with_capacity(64);
+    let mut status = status;
+    poll.registry()
+        .register(&mut status, mio::Token(0), mio::Interest::READABLE)
+        .context("registering /fleet/status with the loop's poll")?;
+    let mut next_token = 1usize;
     let mut robots: BTreeMap<String, RobotIo> = BTreeMap::new();
     let mut session: Option<Session> = None;
     let mut handoffs = 0u64;
@@ -495,9 +519,11 @@ fn run() -> Result<ExitCode> {
                         log::warn!("robot name {name:?} is not a valid namespace; ignored");
                         continue;
                     }
+                    let token = mio::Token(next_token);
+                    next_token += 1;
                     robots.insert(
                         name.clone(),
-                        RobotIo::open(&mut node, name, &objects_topic)?,
+                        RobotIo::open(&mut node, name, &objects_topic, &poll, token)?,
                     );
                     log::info!("watching {name}");
                 }
@@ -579,7 +605,12 @@ fn run() -> Result<ExitCode> {
                 }
             }
         }
-        std::thread::sleep(poll);
+        if let Err(e) = poll.poll(&mut events, Some(poll_period)) {
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                log::warn!("the loop's poll failed ({e}); sleeping instead");
+                std::thread::sleep(poll_period);
+            }
+        }
     }
     log::info!("{} stopping", config.fully_qualified_name());
     Ok(ExitCode::SUCCESS)
