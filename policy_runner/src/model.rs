@@ -47,6 +47,14 @@ pub struct ModelConfig {
     /// it is (robomimic's low-dim input).
     #[serde(default)]
     pub rot6d_at: Vec<usize>,
+    /// Per network input (after `rot6d_at`): the training data's mean, subtracted before the
+    /// LSTM (empty: no normalization, robomimic's low-dim default; decision 0013).
+    #[serde(default)]
+    pub obs_mean: Vec<f32>,
+    /// Per network input: the training data's standard deviation plus 1e-3 (robomimic's
+    /// tolerance), divided by after the mean (empty with `obs_mean`).
+    #[serde(default)]
+    pub obs_std: Vec<f32>,
 }
 
 impl ModelConfig {
@@ -63,6 +71,8 @@ impl ModelConfig {
             eval_std: 1e-4,
             constant_actions: Vec::new(),
             rot6d_at: Vec::new(),
+            obs_mean: Vec::new(),
+            obs_std: Vec::new(),
         }
     }
 
@@ -73,8 +83,10 @@ impl ModelConfig {
 
     /// Appends the network's input for one flat observation `obs` (`obs_dim` values) to `out`:
     /// `obs` with each quaternion of `rot6d_at` replaced by its rotation matrix's first two
-    /// columns (the quaternion normalized first; a zero one gives the identity's).
+    /// columns (the quaternion normalized first; a zero one gives the identity's), then, with
+    /// `obs_mean`, each value less its mean over its standard deviation.
     pub fn features_into(&self, obs: &[f32], out: &mut Vec<f32>) {
+        let start = out.len();
         let mut from = 0;
         for &at in &self.rot6d_at {
             out.extend_from_slice(&obs[from..at]);
@@ -82,6 +94,15 @@ impl ModelConfig {
             from = at + 4;
         }
         out.extend_from_slice(&obs[from..self.obs_dim]);
+        if !self.obs_mean.is_empty() {
+            for ((x, m), s) in out[start..]
+                .iter_mut()
+                .zip(&self.obs_mean)
+                .zip(&self.obs_std)
+            {
+                *x = (*x - m) / s;
+            }
+        }
     }
 
     /// 1 for each action component in the loss, 0 for the constant ones.
@@ -113,6 +134,22 @@ impl ModelConfig {
         }
         if !(self.min_std >= 0.0 && self.eval_std > 0.0) {
             return bad("min_std/eval_std", "must be non-negative / positive");
+        }
+        if self.obs_mean.len() != self.obs_std.len()
+            || !(self.obs_mean.is_empty() || self.obs_mean.len() == self.input_dim())
+        {
+            return bad(
+                "obs_mean/obs_std",
+                "must both be empty or have one value per network input",
+            );
+        }
+        if self.obs_mean.iter().any(|v| !v.is_finite())
+            || self.obs_std.iter().any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return bad(
+                "obs_mean/obs_std",
+                "means must be finite, deviations finite and positive",
+            );
         }
         let mut end = 0;
         for &at in &self.rot6d_at {
@@ -451,6 +488,32 @@ mod tests {
             x,
             [-1.0, 9.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 7.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 5.0]
         );
+        // Normalized: (x - mean) / std per network input.
+        let norm = ModelConfig {
+            obs_mean: vec![1.0; 15],
+            obs_std: vec![2.0; 15],
+            ..cfg.clone()
+        };
+        norm.validate().unwrap();
+        let mut y = Vec::new();
+        norm.features_into(&obs, &mut y);
+        assert_eq!(
+            y,
+            x[1..].iter().map(|v| (v - 1.0) / 2.0).collect::<Vec<_>>()
+        );
+        for (mean, std) in [
+            (vec![0.0; 14], vec![1.0; 14]),
+            (vec![0.0; 15], vec![0.0; 15]),
+        ] {
+            let e = ModelConfig {
+                obs_mean: mean,
+                obs_std: std,
+                ..cfg.clone()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(e.to_string().contains("obs_mean/obs_std"), "{e}");
+        }
         for bad in [vec![1, 4], vec![8], vec![6, 1]] {
             let e = ModelConfig {
                 rot6d_at: bad,

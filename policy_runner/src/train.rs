@@ -52,6 +52,11 @@ pub struct TrainConfig {
     /// ([`ModelConfig::constant_actions`]); `None`: every component is learned, as robomimic does.
     #[serde(default)]
     pub hold_action_std: Option<f64>,
+    /// Whether the network's inputs are normalized by the training data's mean and standard
+    /// deviation ([`ModelConfig::obs_mean`]; robomimic's `hdf5_normalize_obs`, off in the paper's
+    /// low-dim runs).
+    #[serde(default)]
+    pub normalize_obs: bool,
 }
 
 impl TrainConfig {
@@ -71,6 +76,7 @@ impl TrainConfig {
             threads: 1,
             trim_idle_start: false,
             hold_action_std: Some(HOLD_ACTION_STD),
+            normalize_obs: false,
         }
     }
 
@@ -101,6 +107,38 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// Mean and standard deviation (+ 1e-3) of each network input over every sample of `demos`
+/// (the inputs before normalization: `model` without `obs_mean`).
+fn input_stats(model: &ModelConfig, demos: &[Demo]) -> (Vec<f32>, Vec<f32>) {
+    let raw = ModelConfig {
+        obs_mean: Vec::new(),
+        obs_std: Vec::new(),
+        ..model.clone()
+    };
+    let d = raw.input_dim();
+    let (mut sum, mut sq, mut n) = (vec![0.0f64; d], vec![0.0f64; d], 0usize);
+    let mut x = Vec::with_capacity(d);
+    for demo in demos {
+        for s in demo.obs.chunks_exact(raw.obs_dim) {
+            x.clear();
+            raw.features_into(s, &mut x);
+            for (j, v) in x.iter().enumerate() {
+                sum[j] += f64::from(*v);
+                sq[j] += f64::from(*v) * f64::from(*v);
+            }
+            n += 1;
+        }
+    }
+    let n = n.max(1) as f64;
+    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    let std = sq
+        .iter()
+        .zip(&mean)
+        .map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() + 1e-3) as f32)
+        .collect();
+    (mean.into_iter().map(|m| m as f32).collect(), std)
 }
 
 /// The commit of the working tree at `dir` (`git rev-parse HEAD`), or `unknown`.
@@ -209,6 +247,12 @@ impl Trainer {
             m: params.data.iter().map(|d| vec![0.0; d.len()]).collect(),
             v: params.data.iter().map(|d| vec![0.0; d.len()]).collect(),
         };
+        if config.normalize_obs && model.obs_mean.is_empty() {
+            let (mean, std) = input_stats(&model, &data.train);
+            model.obs_mean = mean;
+            model.obs_std = std;
+            model.validate()?;
+        }
         let windows = windows(&data.train);
         let inputs = [&data.train, &data.valid].map(|demos| {
             demos
@@ -272,6 +316,11 @@ impl Trainer {
                 "train.hold_action_std",
                 meta.train.hold_action_std.unwrap_or(-1.0),
                 config.hold_action_std.unwrap_or(-1.0),
+            ),
+            (
+                "train.normalize_obs",
+                f64::from(u8::from(meta.train.normalize_obs)),
+                f64::from(u8::from(config.normalize_obs)),
             ),
         ] {
             if a != b {

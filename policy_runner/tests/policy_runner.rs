@@ -595,3 +595,51 @@ fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
         assert_eq!(a == b, same, "{}", ck.display());
     }
 }
+
+/// `--normalize-obs`: the trainer records each network input's mean and standard deviation
+/// (+ 1e-3) over the training demos in the checkpoint, and the deployed policy normalizes with
+/// them: its step equals the training forward on the normalized input.
+#[test]
+fn normalized_inputs_are_recorded_and_applied_by_the_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut spec = Spec::new(6);
+    spec.steps = 20;
+    let data = load(tmp.path(), &spec);
+    let obs_dim = data.obs_dim();
+    let first = data.train[0].obs[..obs_dim].to_vec();
+    let (m, mut tc) = learnable(obs_dim, 60);
+    tc.normalize_obs = true;
+    let mut t = Trainer::new(data, m, tc, "test".into()).unwrap();
+    t.run(&tmp.path().join("n"), |_| {}).unwrap();
+    let ck = tmp.path().join("n/last.safetensors");
+    let (meta, params) = policy_runner::checkpoint::load(&ck).unwrap();
+    let cfg = meta.model.clone();
+    assert!(meta.train.normalize_obs);
+    assert_eq!(cfg.obs_mean.len(), obs_dim);
+    assert!(cfg.obs_std.iter().all(|s| *s >= 1e-3));
+    // A constant input (the synthetic data's object quaternion w) has std exactly 1e-3.
+    assert!(
+        cfg.obs_std.iter().any(|s| (*s - 1e-3).abs() < 1e-6),
+        "{:?}",
+        cfg.obs_std
+    );
+    let mut x = Vec::new();
+    cfg.features_into(&first, &mut x);
+    for j in 0..obs_dim {
+        assert!((x[j] - (first[j] - cfg.obs_mean[j]) / cfg.obs_std[j]).abs() < 1e-6);
+    }
+    let o = Tensor::from_vec(x, (1, cfg.input_dim()), &Device::Cpu).unwrap();
+    let p = params.tensors().unwrap();
+    let h = model::rnn_forward(&cfg, &p, &o, 1, 1).unwrap();
+    let mean = model::gmm_head(&cfg, &p, &h)
+        .unwrap()
+        .0
+        .to_vec3::<f32>()
+        .unwrap();
+    let mut policy = Policy::load(&ck).unwrap();
+    policy.reset();
+    let d = policy.distribution(&first).unwrap();
+    for j in 0..7 {
+        assert!((d.means[0][j] - mean[0][0][j]).abs() < 1e-5, "{j}");
+    }
+}

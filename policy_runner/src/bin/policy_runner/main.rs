@@ -98,6 +98,11 @@ struct TrainArgs {
     /// their rotation matrix (the same for q and -q, continuous; decision 0013).
     #[arg(long, value_enum, default_value_t = Rotations::Quaternion)]
     rotations: Rotations,
+    /// Normalize the network's inputs by the training data's mean and standard deviation
+    /// (+ 1e-3), recorded in the checkpoint and applied by the deployed policy (robomimic's
+    /// `hdf5_normalize_obs`; off in the paper's low-dim runs, so off by default).
+    #[arg(long)]
+    normalize_obs: bool,
 }
 
 /// `train --rotations`.
@@ -216,6 +221,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     tc.threads = threads;
     tc.trim_idle_start = a.trim_idle_start;
     tc.hold_action_std = (!a.learn_constant_actions).then_some(a.hold_action_std);
+    tc.normalize_obs = a.normalize_obs;
     let commit = git_commit(&std::env::current_dir().unwrap_or_default());
     let mut trainer = match &a.resume {
         Some(ck) => Trainer::resume(data, ck, tc, commit)
@@ -253,6 +259,11 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         eprintln!(
             "policy_runner train: the quaternions at {:?} enter the network as 6 values each (--rotations rot6d)",
             trainer.model.rot6d_at
+        );
+    }
+    if !trainer.model.obs_mean.is_empty() {
+        eprintln!(
+            "policy_runner train: inputs normalized by the training data's mean and std (--normalize-obs)"
         );
     }
     let held: Vec<String> = trainer
