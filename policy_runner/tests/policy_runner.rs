@@ -535,6 +535,7 @@ fn reads_a_numpy_savez_file() {
 /// whose sign flipped (the same rotation; between Coffee demos the pod's did) then gives the
 /// same action, where the raw quaternion input does not.
 #[test]
+#[allow(clippy::needless_range_loop)] // indices into both the policy's and candle's outputs
 fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
     let tmp = tempfile::tempdir().unwrap();
     let mut spec = Spec::new(6);
@@ -600,6 +601,7 @@ fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
 /// (+ 1e-3) over the training demos in the checkpoint, and the deployed policy normalizes with
 /// them: its step equals the training forward on the normalized input.
 #[test]
+#[allow(clippy::needless_range_loop)] // indices into both the policy's and candle's outputs
 fn normalized_inputs_are_recorded_and_applied_by_the_policy() {
     let tmp = tempfile::tempdir().unwrap();
     let mut spec = Spec::new(6);
