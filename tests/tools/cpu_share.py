@@ -5,6 +5,8 @@ pid from the harness's `started <role> (pid N)` lines, and samples utime + stime
 one core per role (processes of the same role averaged) over the window, and the window.
 
     tests/tools/cpu_share.py --start-s 5 --window-s 20 -- --task square --robots 6 --episodes 6 --mode hitl --record
+
+With `--up` (nodes up, no goals: the idle figures) the harness gets SIGINT after the window.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -68,6 +71,8 @@ def main() -> int:
         time.sleep(0.2)
     window = time.monotonic() - t0
     after = {p: cpu_s(p) for p in before}
+    if "--up" in args and proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
     share: dict[str, list[float]] = defaultdict(list)
     for p, c0 in before.items():
         c1 = after[p]
