@@ -162,6 +162,13 @@ impl Policy {
     /// the gripper (−1 open, +1 close). A wrong length or a non-finite value is an error.
     pub fn act(&mut self, obs: &[f32]) -> Result<[f32; ACTION_DIM], Error> {
         let d = self.distribution(obs)?;
+        Ok(self.sample(&d))
+    }
+
+    /// robomimic's draw from `d` (the mixture of this step, [`Policy::distribution`]): a
+    /// component by the weights, its mean plus `eval_std` noise, clipped; held components as
+    /// they are.
+    pub fn sample(&mut self, d: &ActionDistribution) -> [f32; ACTION_DIM] {
         let mut u = self.rng.uniform_f64();
         let mut mode = d.weights.len() - 1;
         for (i, &w) in d.weights.iter().enumerate() {
@@ -179,7 +186,7 @@ impl Policy {
                 _ => (d.means[mode][j] + noise).clamp(-1.0, 1.0),
             };
         }
-        Ok(action)
+        action
     }
 
     /// One step of the policy without the draw: the mixture for `obs` (advances the LSTM state
@@ -260,4 +267,26 @@ pub struct ActionDistribution {
     pub means: Vec<[f32; ACTION_DIM]>,
     /// Mixture weights (softmax of the logits).
     pub weights: Vec<f32>,
+}
+
+impl ActionDistribution {
+    /// The mixture's expectation of action component `j` (the weights times the means).
+    pub fn expected(&self, j: usize) -> f32 {
+        self.weights
+            .iter()
+            .zip(&self.means)
+            .map(|(w, m)| w * m[j])
+            .sum()
+    }
+
+    /// The mean of the heaviest component.
+    pub fn most_likely(&self) -> [f32; ACTION_DIM] {
+        let best = self
+            .weights
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        self.means[best]
+    }
 }

@@ -645,3 +645,36 @@ fn normalized_inputs_are_recorded_and_applied_by_the_policy() {
         assert!((d.means[0][j] - mean[0][0][j]).abs() < 1e-5, "{j}");
     }
 }
+
+/// The node's choices over one step's mixture: robomimic's draw (`sample`, what `act` does),
+/// the heaviest component, and the gripper's expectation over every component (the node's
+/// default gripper command: its sign is the likelier of open and closed).
+#[test]
+fn the_mixture_gives_the_draw_the_heaviest_component_and_the_expected_gripper() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ck = trained_checkpoint(tmp.path());
+    let mut p = Policy::load(&ck).unwrap();
+    let obs = vec![0.1f32; p.obs_dim()];
+    p.set_seed(9);
+    p.reset();
+    let acted: Vec<[f32; 7]> = (0..4).map(|_| p.act(&obs).unwrap()).collect();
+    p.set_seed(9);
+    p.reset();
+    let (mut sampled, mut dists) = (Vec::new(), Vec::new());
+    for _ in 0..4 {
+        let d = p.distribution(&obs).unwrap();
+        sampled.push(p.sample(&d));
+        dists.push(d);
+    }
+    assert_eq!(acted, sampled);
+    let d = &dists[0];
+    let want: f32 = d.weights.iter().zip(&d.means).map(|(w, m)| w * m[6]).sum();
+    assert!((d.expected(6) - want).abs() < 1e-6);
+    let heaviest = d
+        .weights
+        .iter()
+        .enumerate()
+        .fold((0, f32::MIN), |b, (i, w)| if *w > b.1 { (i, *w) } else { b })
+        .0;
+    assert_eq!(d.most_likely(), d.means[heaviest]);
+}

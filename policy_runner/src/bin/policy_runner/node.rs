@@ -60,6 +60,10 @@ fn spec() -> NodeSpec {
         ParamDecl::string("component", "sample")
             .read_only()
             .describe("which GMM component acts: sample (robomimic's deployment: drawn by the mixture weights, scale 1e-4) or most_likely (the heaviest component's mean)"),
+        ParamDecl::string("gripper_from", "mixture")
+            .one_of(&["mixture", "component"])
+            .read_only()
+            .describe("the gripper command: mixture (the sign of the gripper's expectation over all components: the likelier of open and closed) or component (the acting component's, robomimic's; one draw of a light component opens the hand for a step, and the binary gripper here lets go)"),
         ParamDecl::double("control_rate_hz", 20.0)
             .units("Hz")
             .range_f64(1.0, 1000.0)
@@ -198,6 +202,7 @@ fn run() -> Result<ExitCode> {
         "most_likely" => true,
         other => bail!("parameter component = {other:?}: one of sample, most_likely"),
     };
+    let gripper_from_mixture = p.str("gripper_from")? == "mixture";
     let frame = p.str("base_frame_id")?.to_string();
     let objects_topic = p.str("objects_topic")?.trim_start_matches('/').to_string();
 
@@ -349,7 +354,7 @@ fn run() -> Result<ExitCode> {
                     let Some(step) = obs.low_dim_step(&m) else { continue };
                     let action = flatten_obs(&meta.obs_keys, &step)
                         .map_err(anyhow::Error::from)
-                        .and_then(|x| act(&mut policy, &x, most_likely));
+                        .and_then(|x| act(&mut policy, &x, most_likely, gripper_from_mixture));
                     match action {
                         Ok(a) => {
                             let cmd = command_of(&a, scale);
@@ -375,20 +380,25 @@ fn run() -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// One step of the policy: robomimic's draw ([`Policy::act`]) or the mean of the component with
-/// the largest mixture weight.
-fn act(policy: &mut Policy, obs: &[f32], most_likely: bool) -> Result<[f32; 7]> {
-    if !most_likely {
-        return Ok(policy.act(obs)?);
-    }
+/// One step of the policy: robomimic's draw ([`Policy::sample`]) or the mean of the component
+/// with the largest mixture weight; with `gripper_from_mixture`, the gripper is the mixture's
+/// expectation instead (its sign is the command: the likelier state of a binary gripper).
+fn act(
+    policy: &mut Policy,
+    obs: &[f32],
+    most_likely: bool,
+    gripper_from_mixture: bool,
+) -> Result<[f32; 7]> {
     let d = policy.distribution(obs)?;
-    let best = d
-        .weights
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-        .map_or(0, |(i, _)| i);
-    Ok(d.means[best])
+    let mut a = if most_likely {
+        d.most_likely()
+    } else {
+        policy.sample(&d)
+    };
+    if gripper_from_mixture {
+        a[6] = d.expected(6);
+    }
+    Ok(a)
 }
 
 /// The node's entry point (called by `main.rs` for anything but a subcommand).
