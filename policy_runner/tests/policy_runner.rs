@@ -674,7 +674,10 @@ fn the_mixture_gives_the_draw_the_heaviest_component_and_the_expected_gripper() 
         .weights
         .iter()
         .enumerate()
-        .fold((0, f32::MIN), |b, (i, w)| if *w > b.1 { (i, *w) } else { b })
+        .fold(
+            (0, f32::MIN),
+            |b, (i, w)| if *w > b.1 { (i, *w) } else { b },
+        )
         .0;
     assert_eq!(d.most_likely(), d.means[heaviest]);
 }
