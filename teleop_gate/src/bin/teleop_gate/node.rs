@@ -1638,22 +1638,18 @@ impl Wakeups {
         use mio::{Interest, Token};
         let poll = mio::Poll::new().context("creating the loop's poll")?;
         let registry = poll.registry();
-        let what = "registering a command reader with the loop's poll";
-        registry
-            .register(&mut io.teleop_twist, Token(0), Interest::READABLE)
-            .context(what)?;
-        registry
-            .register(&mut io.policy_twist, Token(1), Interest::READABLE)
-            .context(what)?;
-        registry
-            .register(&mut io.teleop_gripper, Token(2), Interest::READABLE)
-            .context(what)?;
-        registry
-            .register(&mut io.policy_gripper, Token(3), Interest::READABLE)
-            .context(what)?;
-        registry
-            .register(&mut io.teleop_done, Token(4), Interest::READABLE)
-            .context(what)?;
+        let readers: [&mut dyn mio::event::Source; 5] = [
+            &mut io.teleop_twist,
+            &mut io.policy_twist,
+            &mut io.teleop_gripper,
+            &mut io.policy_gripper,
+            &mut io.teleop_done,
+        ];
+        for (i, reader) in readers.into_iter().enumerate() {
+            registry
+                .register(reader, Token(i), Interest::READABLE)
+                .context("registering a command reader with the loop's poll")?;
+        }
         Ok(Self {
             poll,
             events: mio::Events::with_capacity(16),
