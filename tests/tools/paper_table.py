@@ -67,7 +67,8 @@ def row(task: str, hitl: dict, conv: dict) -> dict:
         "task": task,
         "hitl": {k: hitl.get(k) for k in ("robots", "episodes", "successes", "tamp_failures",
                                           "human_failures", "wall_s", "operator_busy_s",
-                                          "mean_human_segment_steps", "error")},
+                                          "operator_busy_fraction", "mean_human_segment_steps",
+                                          "error")},
         "conventional": {k: conv.get(k) for k in ("robots", "episodes", "successes",
                                                   "human_failures", "wall_s", "operator_busy_s",
                                                   "mean_human_segment_steps", "error")},
@@ -98,8 +99,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
         f"episodes), the same scripted operator; seed {meta['seed']}, {meta['profile']} build, "
         f"commit {meta['commit']}, {meta['date']}.",
         "",
-        "| task | HITL demos/op-min | conv. demos/op-min | ratio | paper ratio | op-min for 200, HITL / conv. | paper | human steps/segment | paper | successes HITL, conv. |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| task | HITL demos/op-min | conv. demos/op-min | ratio | paper ratio | op-min for 200, HITL / conv. | paper | human steps/segment | paper | conv. steps/episode | operator busy, HITL | successes HITL, conv. |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["paper_minutes_for_200"]
@@ -110,6 +111,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
             f"{fmt(r['hitl_minutes_for_200'])} / {fmt(r['conventional_minutes_for_200'])} | "
             f"{f'{p[0]} / {p[1]}' if p else '–'} | {fmt(r['human_steps_per_segment'])} | "
             f"{fmt(r['paper_human_steps_per_segment'])} | "
+            f"{fmt(r['conventional']['mean_human_segment_steps'])} | "
+            f"{fmt(r['hitl'].get('operator_busy_fraction') and 100 * r['hitl']['operator_busy_fraction'], 0)} % | "
             f"{fmt(r['hitl']['successes'])}/{fmt(r['hitl']['episodes'])}, "
             f"{fmt(r['conventional']['successes'])}/{fmt(r['conventional']['episodes'])} |"
         )
@@ -139,6 +142,15 @@ def svg(rows: list[dict]) -> str:
     return "\n".join(e) + "\n"
 
 
+def report(out: Path) -> int:
+    """Rewrites results.md and results.svg from OUT/results.json."""
+    data = json.loads((out / "results.json").read_text())
+    (out / "results.md").write_text(markdown(data["rows"], data["meta"]))
+    (out / "results.svg").write_text(svg(data["rows"]))
+    print(markdown(data["rows"], data["meta"]))
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default=",".join(TASKS), help="comma-separated task ids")
@@ -150,7 +162,13 @@ def main() -> int:
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per harness run")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--quick", action="store_true", help="Square, 2 robots x 1 episode, 1 conventional")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the table and plot of --out from its results.json")
     a = ap.parse_args()
+    if a.report_only:
+        if a.out is None:
+            print("paper_table: --report-only needs --out", file=sys.stderr)
+            return 2
+        return report(a.out.resolve())
     if a.quick:
         a.tasks, a.robots, a.hitl_episodes, a.conventional_episodes = "square", 2, 1, 1
     tasks = [t for t in a.tasks.split(",") if t]
