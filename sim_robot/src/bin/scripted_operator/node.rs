@@ -294,7 +294,7 @@ impl RobotIo {
     ) -> Result<Self> {
         let sensor = qos::sensor();
         let topic = |name: &str| format!("/{robot}/{name}");
-        Ok(Self {
+        let mut io = Self {
             ee_pose: node.create_subscription(
                 &topic("ee_pose"),
                 ty("geometry_msgs", "PoseStamped"),
@@ -319,15 +319,11 @@ impl RobotIo {
             last_opening_m: None,
             last_objects: None,
             last_task: None,
-        })
-        .and_then(|mut io: Self| {
-            poll.registry()
-                .register(&mut io.task_state, token, mio::Interest::READABLE)
-                .with_context(|| {
-                    format!("registering {robot}'s task_state with the loop's poll")
-                })?;
-            Ok(io)
-        })
+        };
+        poll.registry()
+            .register(&mut io.task_state, token, mio::Interest::READABLE)
+            .with_context(|| format!("registering {robot}'s task_state with the loop's poll"))?;
+        Ok(io)
     }
 
     /// Takes what arrived; returns whether a new control step was seen on `task_state`.
