@@ -262,7 +262,12 @@ impl Trainer {
                     for s in d.obs.chunks_exact(model.obs_dim) {
                         model.features_into(s, &mut obs);
                     }
-                    Demo { obs, ..d.clone() }
+                    Demo {
+                        name: d.name.clone(),
+                        len: d.len,
+                        obs,
+                        actions: d.actions.clone(),
+                    }
                 })
                 .collect()
         });
