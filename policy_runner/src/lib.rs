@@ -171,6 +171,26 @@ pub fn quaternion_offsets(keys: &[ObsKey]) -> Vec<usize> {
     out
 }
 
+/// Offsets in the flat observation of `keys` of its poses (a position, then its quaternion):
+/// the end effector's (`robot0_eef_pos` followed by `robot0_eef_quat`) and each object's (each
+/// 7 of `object`). For [`model::ModelConfig::relative_at`].
+pub fn pose_offsets(keys: &[ObsKey]) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    for (i, k) in keys.iter().enumerate() {
+        let next_is_quat = keys
+            .get(i + 1)
+            .is_some_and(|n| n.name == "robot0_eef_quat" && n.dim == 4);
+        if k.name == "robot0_eef_pos" && k.dim == 3 && next_is_quat {
+            out.push(at);
+        } else if k.name == "object" && k.dim % 7 == 0 {
+            out.extend((0..k.dim / 7).map(|i| at + 7 * i));
+        }
+        at += k.dim;
+    }
+    out
+}
+
 /// Concatenates `values` in the order of `keys` into the flat observation a [`Policy`] takes.
 /// A missing key, a wrong dimension or a non-finite value is an error naming the key; keys
 /// that are not in `keys` are ignored.

@@ -47,6 +47,13 @@ pub struct ModelConfig {
     /// it is (robomimic's low-dim input).
     #[serde(default)]
     pub rot6d_at: Vec<usize>,
+    /// Offsets in the flat observation of poses (a position x, y, z and then its quaternion
+    /// x, y, z, w: the end effector's, each object's) whose relative positions the network also
+    /// sees: for each ordered pair (a, b) of them, a's position in b's frame, R_bᵀ (p_a − p_b),
+    /// appended after the observation (robosuite's `{obj}_to_robot0_eef_pos`, mimicgen's
+    /// `pod_pos_rel_pod_holder`; decision 0014). Empty: none (robomimic's low-dim input).
+    #[serde(default)]
+    pub relative_at: Vec<usize>,
     /// Per network input (after `rot6d_at`): the training data's mean, subtracted before the
     /// LSTM (empty: no normalization, robomimic's low-dim default; decision 0013).
     #[serde(default)]
@@ -71,19 +78,23 @@ impl ModelConfig {
             eval_std: 1e-4,
             constant_actions: Vec::new(),
             rot6d_at: Vec::new(),
+            relative_at: Vec::new(),
             obs_mean: Vec::new(),
             obs_std: Vec::new(),
         }
     }
 
-    /// The network's input size: `obs_dim`, 2 more per quaternion in `rot6d_at`.
+    /// The network's input size: `obs_dim`, 2 more per quaternion in `rot6d_at`, 3 per ordered
+    /// pair of `relative_at`.
     pub fn input_dim(&self) -> usize {
-        self.obs_dim + 2 * self.rot6d_at.len()
+        let n = self.relative_at.len();
+        self.obs_dim + 2 * self.rot6d_at.len() + 3 * n * n.saturating_sub(1)
     }
 
     /// Appends the network's input for one flat observation `obs` (`obs_dim` values) to `out`:
     /// `obs` with each quaternion of `rot6d_at` replaced by its rotation matrix's first two
-    /// columns (the quaternion normalized first; a zero one gives the identity's), then, with
+    /// columns (the quaternion normalized first; a zero one gives the identity's), then the
+    /// relative positions of `relative_at` (pairs (a, b) in order, a's index major), then, with
     /// `obs_mean`, each value less its mean over its standard deviation.
     pub fn features_into(&self, obs: &[f32], out: &mut Vec<f32>) {
         let start = out.len();
@@ -94,6 +105,17 @@ impl ModelConfig {
             from = at + 4;
         }
         out.extend_from_slice(&obs[from..self.obs_dim]);
+        for &a in &self.relative_at {
+            for &b in &self.relative_at {
+                if a != b {
+                    out.extend_from_slice(&position_in_frame(
+                        &obs[a..a + 3],
+                        &obs[b..b + 3],
+                        &obs[b + 3..b + 7],
+                    ));
+                }
+            }
+        }
         if !self.obs_mean.is_empty() {
             for ((x, m), s) in out[start..]
                 .iter_mut()
@@ -161,6 +183,15 @@ impl ModelConfig {
             }
             end = at + 4;
         }
+        if self.relative_at.len() == 1
+            || self.relative_at.iter().any(|&at| at + 7 > self.obs_dim)
+            || self.relative_at.windows(2).any(|w| w[1] <= w[0])
+        {
+            return bad(
+                "relative_at",
+                "must be empty or at least two increasing offsets, each with 7 values before obs_dim",
+            );
+        }
         if !self.constant_actions.is_empty() {
             if self.constant_actions.len() != self.action_dim {
                 return bad(
@@ -223,6 +254,21 @@ pub fn rot6d(q: &[f32]) -> [f32; 6] {
         1.0 - 2.0 * (x * x + z * z),
         2.0 * (y * z + w * x),
     ]
+}
+
+/// The position `p` in the frame at `origin` turned by the quaternion `q` (x, y, z, w):
+/// R(q)ᵀ (p − origin); `q` is normalized (a zero or non-finite one is the identity).
+pub fn position_in_frame(p: &[f32], origin: &[f32], q: &[f32]) -> [f32; 3] {
+    let d = [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]];
+    let c = rot6d(q);
+    // The third column is the cross product of the first two.
+    let c3 = [
+        c[1] * c[5] - c[2] * c[4],
+        c[2] * c[3] - c[0] * c[5],
+        c[0] * c[4] - c[1] * c[3],
+    ];
+    let dot = |col: &[f32]| col[0] * d[0] + col[1] * d[1] + col[2] * d[2];
+    [dot(&c[0..3]), dot(&c[3..6]), dot(&c3)]
 }
 
 /// The parameters, as flat `f32` vectors in [`ModelConfig::param_specs`] order.
@@ -522,6 +568,42 @@ mod tests {
             .validate()
             .unwrap_err();
             assert!(e.to_string().contains("rot6d_at"), "{e}");
+        }
+    }
+
+    #[test]
+    fn relative_positions_are_each_pose_in_each_others_frame() {
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        // Pose A at the origin, unturned; pose B at (1, 0, 0), a quarter turn about z; then
+        // one more value that is no pose.
+        let obs = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, s, s, 4.0];
+        let cfg = ModelConfig {
+            relative_at: vec![0, 7],
+            ..ModelConfig::robomimic(15)
+        };
+        cfg.validate().unwrap();
+        assert_eq!(cfg.input_dim(), 21);
+        let mut x = Vec::new();
+        cfg.features_into(&obs, &mut x);
+        assert_eq!(&x[..15], &obs);
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        // A in B's frame first: (-1, 0, 0) in the world is, in B's frame (B's x is the world's
+        // y, B's y the world's -x), (0, 1, 0). Then B in A's frame: (1, 0, 0).
+        assert!(close(&x[15..18], &[0.0, 1.0, 0.0]), "{x:?}");
+        assert!(close(&x[18..21], &[1.0, 0.0, 0.0]), "{x:?}");
+        let three = ModelConfig {
+            relative_at: vec![0, 7, 14],
+            ..ModelConfig::robomimic(21)
+        };
+        assert_eq!(three.input_dim(), 21 + 18);
+        for bad in [vec![0], vec![7, 0], vec![0, 9]] {
+            let e = ModelConfig {
+                relative_at: bad,
+                ..cfg.clone()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(e.to_string().contains("relative_at"), "{e}");
         }
     }
 

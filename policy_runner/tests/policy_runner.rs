@@ -557,11 +557,11 @@ fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
         assert!(last < first, "{name}: loss {first} → {last}");
         cks.push(tmp.path().join(name).join("last.safetensors"));
     }
-    let (meta, params) = policy_runner::checkpoint::load(&cks[1]).unwrap();
+    let (meta, _) = policy_runner::checkpoint::load(&cks[1]).unwrap();
     let cfg = meta.model.clone();
     assert_eq!(cfg.rot6d_at, offsets);
     assert_eq!(cfg.input_dim(), obs_dim + 4);
-    let mut p = Policy::load(&cks[1]).unwrap();
+    let p = Policy::load(&cks[1]).unwrap();
     assert_eq!(p.obs_dim(), obs_dim);
     let mut obs: Vec<f32> = (0..obs_dim).map(|i| 0.1 + 0.01 * i as f32).collect();
     let q = [0.2f32, -0.4, 0.5, 0.6];
@@ -569,19 +569,7 @@ fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
     for (i, v) in q.iter().enumerate() {
         obs[12 + i] = v / n;
     }
-    // The deployed policy's first step equals the training forward on the features.
-    let mut x = Vec::new();
-    cfg.features_into(&obs, &mut x);
-    assert_eq!(x.len(), obs_dim + 4);
-    let o = Tensor::from_vec(x, (1, cfg.input_dim()), &Device::Cpu).unwrap();
-    let h = model::rnn_forward(&cfg, &params.tensors().unwrap(), &o, 1, 1).unwrap();
-    let (mean, _, _) = model::gmm_head(&cfg, &params.tensors().unwrap(), &h).unwrap();
-    let mean = mean.to_vec3::<f32>().unwrap();
-    p.reset();
-    let d = p.distribution(&obs).unwrap();
-    for j in 0..7 {
-        assert!((d.means[0][j] - mean[0][0][j]).abs() < 1e-5, "{j}");
-    }
+    assert_first_step_is_the_training_forward(&cks[1], &obs);
     // -q is q's rotation: the same mixture with rot6d, another one with the raw input.
     let mut flipped = obs.clone();
     for v in &mut flipped[12..16] {
@@ -594,6 +582,69 @@ fn rot6d_inputs_are_the_same_in_training_and_deployment_and_sign_free() {
         p.reset();
         let b = p.distribution(&flipped).unwrap();
         assert_eq!(a == b, same, "{}", ck.display());
+    }
+}
+
+/// The deployed policy's first step from `obs` equals the training forward on the checkpoint's
+/// features of `obs`.
+#[allow(clippy::needless_range_loop)] // indices into both the policy's and candle's outputs
+fn assert_first_step_is_the_training_forward(ck: &std::path::Path, obs: &[f32]) {
+    let (meta, params) = policy_runner::checkpoint::load(ck).unwrap();
+    let cfg = meta.model;
+    let mut x = Vec::new();
+    cfg.features_into(obs, &mut x);
+    assert_eq!(x.len(), cfg.input_dim());
+    let o = Tensor::from_vec(x, (1, cfg.input_dim()), &Device::Cpu).unwrap();
+    let h = model::rnn_forward(&cfg, &params.tensors().unwrap(), &o, 1, 1).unwrap();
+    let (mean, _, _) = model::gmm_head(&cfg, &params.tensors().unwrap(), &h).unwrap();
+    let mean = mean.to_vec3::<f32>().unwrap();
+    let mut p = Policy::load(ck).unwrap();
+    p.reset();
+    let d = p.distribution(obs).unwrap();
+    for j in 0..7 {
+        assert!((d.means[0][j] - mean[0][0][j]).abs() < 1e-5, "{j}");
+    }
+}
+
+/// `--relative-positions`: the network also sees each pose (the end effector's, the object's)
+/// in the other's frame, in training and in the deployed policy alike; moving the whole scene
+/// changes the absolute inputs and not the relative ones.
+#[test]
+fn relative_positions_are_the_same_in_training_and_deployment() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut spec = Spec::new(6);
+    spec.steps = 20;
+    let data = load(tmp.path(), &spec);
+    let offsets = policy_runner::pose_offsets(&data.obs_keys);
+    // robot0_eef_pos (then its quaternion), the object's 7.
+    assert_eq!(offsets, vec![0, 9]);
+    let obs_dim = data.obs_dim();
+    let (mut m, tc) = learnable(obs_dim, 200);
+    m.relative_at = offsets.clone();
+    m.rot6d_at = policy_runner::quaternion_offsets(&data.obs_keys);
+    let mut t = Trainer::new(data, m, tc, "test".into()).unwrap();
+    let mut losses = Vec::new();
+    t.run(&tmp.path().join("rel"), |p| losses.push(p.loss))
+        .unwrap();
+    let (first, last): (f32, f32) = (losses[..20].iter().sum(), losses[180..].iter().sum());
+    assert!(last < first, "loss {first} → {last}");
+    let ck = tmp.path().join("rel").join("last.safetensors");
+    let (meta, _) = policy_runner::checkpoint::load(&ck).unwrap();
+    assert_eq!(meta.model.relative_at, offsets);
+    assert_eq!(meta.model.input_dim(), obs_dim + 4 + 6);
+    let mut obs: Vec<f32> = (0..obs_dim).map(|i| 0.1 + 0.01 * i as f32).collect();
+    assert_first_step_is_the_training_forward(&ck, &obs);
+    let mut x = Vec::new();
+    meta.model.features_into(&obs, &mut x);
+    for at in &offsets {
+        obs[*at] += 0.25;
+    }
+    let mut moved = Vec::new();
+    meta.model.features_into(&obs, &mut moved);
+    let n = moved.len();
+    assert_ne!(x[0], moved[0]);
+    for i in n - 6..n {
+        assert!((x[i] - moved[i]).abs() < 1e-5, "relative input {i}");
     }
 }
 

@@ -103,6 +103,11 @@ struct TrainArgs {
     /// `hdf5_normalize_obs`; off in the paper's low-dim runs, so off by default).
     #[arg(long)]
     normalize_obs: bool,
+    /// Also feed the network each pose's position in each other pose's frame (the end
+    /// effector's and every object's, e.g. Coffee's pod in the machine's frame: robosuite's
+    /// `{obj}_to_robot0_eef_pos`, mimicgen's `pod_pos_rel_pod_holder`; decision 0014).
+    #[arg(long)]
+    relative_positions: bool,
 }
 
 /// `train --rotations`.
@@ -236,6 +241,11 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
                     Rotations::Quaternion => Vec::new(),
                     Rotations::Rot6d => policy_runner::quaternion_offsets(&data.obs_keys),
                 },
+                relative_at: if a.relative_positions {
+                    policy_runner::pose_offsets(&data.obs_keys)
+                } else {
+                    Vec::new()
+                },
                 ..ModelConfig::robomimic(data.obs_dim())
             };
             Trainer::new(data, model, tc, commit)?
@@ -259,6 +269,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         eprintln!(
             "policy_runner train: the quaternions at {:?} enter the network as 6 values each (--rotations rot6d)",
             trainer.model.rot6d_at
+        );
+    }
+    if !trainer.model.relative_at.is_empty() {
+        eprintln!(
+            "policy_runner train: the poses at {:?} also enter as each one's position in each other's frame (--relative-positions)",
+            trainer.model.relative_at
         );
     }
     if !trainer.model.obs_mean.is_empty() {
