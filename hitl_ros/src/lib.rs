@@ -9,6 +9,8 @@
 //! - [`config`]: a node's whole start-up configuration ([`config::init`]), `--help`;
 //! - [`domain`]: the domain id from `ROS_DOMAIN_ID`;
 //! - [`isolation`]: the guard that keeps test and demo participants off real networks;
+//! - [`watchdog`]: a process whose DDS participant died exits (status 75) instead of living on
+//!   deaf;
 //! - [`convert`]: message ↔ `hitl_core` conversions (poses, twists, joint states, objects), with
 //!   the validation every node needs at its edge.
 //!
@@ -34,3 +36,4 @@ pub mod node;
 pub mod qos;
 #[cfg(feature = "ros2-client")]
 pub mod testing;
+pub mod watchdog;

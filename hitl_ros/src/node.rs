@@ -135,6 +135,8 @@ pub struct RosNode {
     spinner: Option<JoinHandle<()>>,
     config: NodeConfig,
     params: Arc<Mutex<Params>>,
+    // Counted by the DDS watchdog while the participant lives; dropped first in `Drop`.
+    watched: Option<crate::watchdog::Watched>,
 }
 
 impl std::fmt::Debug for RosNode {
@@ -223,6 +225,7 @@ pub fn create_node(config: &NodeConfig, isolation: Isolation) -> Result<RosNode,
         spinner: Some(handle),
         config: config.clone(),
         params: shared,
+        watched: Some(crate::watchdog::Watched::new(&fqn)),
     })
 }
 
@@ -410,6 +413,8 @@ impl RosNode {
 
 impl Drop for RosNode {
     fn drop(&mut self) {
+        // No longer counted: its participant's threads may end from here on.
+        drop(self.watched.take());
         // Dropping the node tells its spinner to stop; then wait for the spinner thread, so
         // that the participant is closed (and peers told) before the context goes.
         drop(self.node.take());

@@ -576,7 +576,9 @@ mod tests {
         let s = std::f32::consts::FRAC_1_SQRT_2;
         // Pose A at the origin, unturned; pose B at (1, 0, 0), a quarter turn about z; then
         // one more value that is no pose.
-        let obs = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, s, s, 4.0];
+        let obs = [
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, s, s, 4.0,
+        ];
         let cfg = ModelConfig {
             relative_at: vec![0, 7],
             ..ModelConfig::robomimic(15)

@@ -492,3 +492,97 @@ fn joint_states_keep_their_rate_while_camera_readers_read_and_stall() {
     }
     sim.terminate();
 }
+
+/// Every node the harness started (`harness: started NAME (pid N): ...`), with its pid.
+fn started_nodes(stderr: &str) -> Vec<(String, Pid)> {
+    stderr
+        .lines()
+        .filter_map(|l| {
+            let rest = l.strip_prefix("harness: started ")?;
+            let (name, rest) = rest.split_once(" (pid ")?;
+            let pid = rest.split(')').next()?.parse::<i32>().ok()?;
+            Some((name.to_owned(), Pid::from_raw(pid)))
+        })
+        .collect()
+}
+
+/// A node that is stopped and continued (SIGSTOP, SIGCONT: a debugger, `kill -STOP`, a laptop
+/// lid, a host under memory pressure) still receives and publishes: rustdds 0.15 ended its
+/// participant's event loop on the EINTR this gives `epoll_wait`, and the node lived on deaf
+/// (the queue never answered an enqueue, the episode ended HUMAN_TIMEOUT); patched in
+/// `vendor/rustdds` (issue 18). Every kind of node of a recorded HITL-TAMP run (planner, queue,
+/// operator, simulator, gate, recorder) is stopped and continued in turn after the first
+/// episode's human segment; the next two episodes need each of them and must succeed, their
+/// bags verified by the harness, and no node may have logged a failed poll.
+#[test]
+fn every_node_stopped_and_continued_still_receives_and_publishes() {
+    tests::netns::enter_private_namespace().expect("a private network namespace");
+    let mut node = peer();
+    let status: Subscription<msg::FleetStatus> = node
+        .create_subscription(
+            "/fleet/status",
+            msg::FleetStatus::message_type_name(),
+            &qos::latched(),
+        )
+        .unwrap();
+    tests::binaries::beside_harness(&harness(), &["recorder"]);
+    let (h, out) = start(
+        "stop-continue",
+        &[
+            "--robots",
+            "1",
+            "--episodes",
+            "3",
+            "--record",
+            "--time-scale",
+            "3",
+            // Not under test here: a loaded CI host must not lose the robot to a stall.
+            "--node-arg",
+            "teleop_gate:-p",
+            "--node-arg",
+            "teleop_gate:robot_lost_timeout_s:=2.0",
+        ],
+    );
+    status_where(&status, "robot_0 holding the operator", STEP, |s| {
+        s.active_robot == "robot_0"
+    });
+    status_where(&status, "robot_0 released", STEP, |s| {
+        s.active_robot.is_empty()
+    });
+    let nodes = started_nodes(&h.stderr());
+    let kinds: Vec<&str> = nodes
+        .iter()
+        .map(|(n, _)| n.rsplit('/').next().unwrap_or(n))
+        .collect();
+    for kind in [
+        "tamp_planner",
+        "fleet_queue",
+        "scripted_operator",
+        "sim_robot",
+        "teleop_gate",
+        "recorder",
+    ] {
+        assert!(kinds.contains(&kind), "{kind} not among {nodes:?}");
+    }
+    for (name, pid) in &nodes {
+        kill(*pid, Signal::SIGSTOP).unwrap_or_else(|e| panic!("SIGSTOP {name}: {e}"));
+        std::thread::sleep(Duration::from_millis(100));
+        kill(*pid, Signal::SIGCONT).unwrap_or_else(|e| panic!("SIGCONT {name}: {e}"));
+    }
+    let f = h.finish(STEP * 2);
+    let outcomes: Vec<String> = episodes(&out)
+        .iter()
+        .map(|e| e["outcome"].as_str().unwrap_or("").to_owned())
+        .collect();
+    assert_eq!(outcomes, ["SUCCESS"; 3], "{}", f.stderr);
+    assert!(f.status.success(), "{}: {}", f.status, f.stderr);
+    for log in std::fs::read_dir(out.join("logs")).unwrap().flatten() {
+        let text = std::fs::read_to_string(log.path()).unwrap_or_default();
+        assert!(
+            !text.contains("poll failed") && !text.contains("Failed in waiting of poll"),
+            "{}:\n{text}",
+            log.path().display()
+        );
+    }
+    let _ = std::fs::remove_dir_all(out);
+}
