@@ -84,12 +84,18 @@ pub fn current_interfaces() -> Result<Vec<String>, IsolationError> {
     interfaces_from(Path::new(PROC_NET_DEV))
 }
 
-/// Ok if `interfaces` holds nothing but `lo`.
+/// The name prefix of the interfaces that `tests/harness --hosts` creates inside the private
+/// namespace (veth pairs `hitlh<k>`/`hitlb<k>` and the bridge `hitlbr0` joining its host
+/// namespaces, never a physical interface): the guard lets them pass as it lets `lo` pass.
+pub const HOSTS_INTERFACE_PREFIX: &str = "hitl";
+
+/// Ok if `interfaces` holds nothing but `lo` and the private hosts' links
+/// ([`HOSTS_INTERFACE_PREFIX`]).
 pub fn check_loopback_only<S: AsRef<str>>(interfaces: &[S]) -> Result<(), IsolationError> {
     let others: Vec<String> = interfaces
         .iter()
         .map(|s| s.as_ref())
-        .filter(|name| *name != "lo")
+        .filter(|name| *name != "lo" && !name.starts_with(HOSTS_INTERFACE_PREFIX))
         .map(str::to_owned)
         .collect();
     if others.is_empty() {
@@ -165,6 +171,9 @@ wlp2s0:1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16
     fn loopback_only_passes_anything_else_fails() {
         assert!(check_loopback_only(&parse_proc_net_dev(NETNS)).is_ok());
         assert!(check_loopback_only::<&str>(&[]).is_ok());
+        // The links of `tests/harness --hosts` between its private host namespaces.
+        assert!(check_loopback_only(&["lo", "hitlh3", "hitlbr0"]).is_ok());
+        assert!(check_loopback_only(&["lo", "hitlh3", "eth0"]).is_err());
         let err = check_loopback_only(&parse_proc_net_dev(HOST)).unwrap_err();
         let msg = err.to_string();
         assert!(

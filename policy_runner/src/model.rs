@@ -62,6 +62,11 @@ pub struct ModelConfig {
     /// tolerance), divided by after the mean (empty with `obs_mean`).
     #[serde(default)]
     pub obs_std: Vec<f32>,
+    /// Per action component: the factor the network's action is multiplied by (the model's
+    /// tanh means live in [−1, 1] of `action / action_scale`; decision 0014). Empty: 1 for
+    /// every component (robomimic's: the exporter's scaling as it is).
+    #[serde(default)]
+    pub action_scale: Vec<f32>,
 }
 
 impl ModelConfig {
@@ -81,6 +86,7 @@ impl ModelConfig {
             relative_at: Vec::new(),
             obs_mean: Vec::new(),
             obs_std: Vec::new(),
+            action_scale: Vec::new(),
         }
     }
 
@@ -125,6 +131,11 @@ impl ModelConfig {
                 *x = (*x - m) / s;
             }
         }
+    }
+
+    /// The factor of action component `j` ([`ModelConfig::action_scale`]; 1 without one).
+    pub fn action_scale_of(&self, j: usize) -> f32 {
+        self.action_scale.get(j).copied().unwrap_or(1.0)
     }
 
     /// 1 for each action component in the loss, 0 for the constant ones.
@@ -190,6 +201,17 @@ impl ModelConfig {
             return bad(
                 "relative_at",
                 "must be empty or at least two increasing offsets, each with 7 values before obs_dim",
+            );
+        }
+        if !(self.action_scale.is_empty() || self.action_scale.len() == self.action_dim)
+            || self
+                .action_scale
+                .iter()
+                .any(|v| !(v.is_finite() && *v > 0.0 && *v <= 1.0))
+        {
+            return bad(
+                "action_scale",
+                "must be empty or one factor in (0, 1] per action component",
             );
         }
         if !self.constant_actions.is_empty() {

@@ -247,7 +247,7 @@ impl Policy {
                 for (j, v) in mean.iter_mut().enumerate() {
                     *v = match self.cfg.constant_actions.get(j) {
                         Some(Some(c)) => *c,
-                        _ => self.out[i * a + j].tanh(),
+                        _ => self.out[i * a + j].tanh() * self.cfg.action_scale_of(j),
                     };
                 }
                 mean
@@ -263,7 +263,8 @@ impl Policy {
 /// The policy's mixture at one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActionDistribution {
-    /// Each mode's mean action (tanh: in [−1, 1]).
+    /// Each mode's mean action, in the exporter's units (tanh times the checkpoint's
+    /// `action_scale`: in [−1, 1]).
     pub means: Vec<[f32; ACTION_DIM]>,
     /// Mixture weights (softmax of the logits).
     pub weights: Vec<f32>,

@@ -57,6 +57,11 @@ pub struct TrainConfig {
     /// low-dim runs).
     #[serde(default)]
     pub normalize_obs: bool,
+    /// Whether each learned action component is modelled divided by 1.25 × its largest
+    /// magnitude over the training data (at most 1; [`ModelConfig::action_scale`]), so that the
+    /// demos' range fills the tanh means' (decision 0014).
+    #[serde(default)]
+    pub scale_actions: bool,
 }
 
 impl TrainConfig {
@@ -77,6 +82,7 @@ impl TrainConfig {
             trim_idle_start: false,
             hold_action_std: Some(HOLD_ACTION_STD),
             normalize_obs: false,
+            scale_actions: false,
         }
     }
 
@@ -107,6 +113,20 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// Per action component, 1.25 × its largest magnitude over `demos`, within [1e-3, 1]
+/// ([`TrainConfig::scale_actions`]).
+fn action_scales(demos: &[Demo]) -> Vec<f32> {
+    (0..ACTION_DIM)
+        .map(|j| {
+            let max = demos
+                .iter()
+                .flat_map(|d| d.actions.iter().skip(j).step_by(ACTION_DIM))
+                .fold(0.0f32, |m, v| m.max(v.abs()));
+            (1.25 * max).clamp(1e-3, 1.0)
+        })
+        .collect()
 }
 
 /// Mean and standard deviation (+ 1e-3) of each network input over every sample of `demos`
@@ -247,6 +267,10 @@ impl Trainer {
             m: params.data.iter().map(|d| vec![0.0; d.len()]).collect(),
             v: params.data.iter().map(|d| vec![0.0; d.len()]).collect(),
         };
+        if config.scale_actions && model.action_scale.is_empty() {
+            model.action_scale = action_scales(&data.train);
+            model.validate()?;
+        }
         if config.normalize_obs && model.obs_mean.is_empty() {
             let (mean, std) = input_stats(&model, &data.train);
             model.obs_mean = mean;
@@ -262,11 +286,17 @@ impl Trainer {
                     for s in d.obs.chunks_exact(model.obs_dim) {
                         model.features_into(s, &mut obs);
                     }
+                    let actions = d
+                        .actions
+                        .iter()
+                        .enumerate()
+                        .map(|(i, v)| v / model.action_scale_of(i % ACTION_DIM))
+                        .collect();
                     Demo {
                         name: d.name.clone(),
                         len: d.len,
                         obs,
-                        actions: d.actions.clone(),
+                        actions,
                     }
                 })
                 .collect()
@@ -326,6 +356,11 @@ impl Trainer {
                 "train.normalize_obs",
                 f64::from(u8::from(meta.train.normalize_obs)),
                 f64::from(u8::from(config.normalize_obs)),
+            ),
+            (
+                "train.scale_actions",
+                f64::from(u8::from(meta.train.scale_actions)),
+                f64::from(u8::from(config.scale_actions)),
             ),
         ] {
             if a != b {

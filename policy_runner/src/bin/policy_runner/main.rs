@@ -108,6 +108,12 @@ struct TrainArgs {
     /// `{obj}_to_robot0_eef_pos`, mimicgen's `pod_pos_rel_pod_holder`; decision 0014).
     #[arg(long)]
     relative_positions: bool,
+    /// Model each action component divided by 1.25 × its largest magnitude in the training
+    /// demos (at most 1), so that their range fills the network's tanh means; the deployed
+    /// policy multiplies back (decision 0014). The exporter's actions use a few percent of
+    /// [-1, 1] (a human segment moves at centimetres per second of a 1 m/s range).
+    #[arg(long)]
+    scale_actions: bool,
 }
 
 /// `train --rotations`.
@@ -227,6 +233,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     tc.trim_idle_start = a.trim_idle_start;
     tc.hold_action_std = (!a.learn_constant_actions).then_some(a.hold_action_std);
     tc.normalize_obs = a.normalize_obs;
+    tc.scale_actions = a.scale_actions;
     let commit = git_commit(&std::env::current_dir().unwrap_or_default());
     let mut trainer = match &a.resume {
         Some(ck) => Trainer::resume(data, ck, tc, commit)
@@ -275,6 +282,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         eprintln!(
             "policy_runner train: the poses at {:?} also enter as each one's position in each other's frame (--relative-positions)",
             trainer.model.relative_at
+        );
+    }
+    if !trainer.model.action_scale.is_empty() {
+        eprintln!(
+            "policy_runner train: actions modelled divided by {:?} (--scale-actions)",
+            trainer.model.action_scale
         );
     }
     if !trainer.model.obs_mean.is_empty() {

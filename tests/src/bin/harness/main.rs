@@ -18,6 +18,7 @@
 //! It opens DDS, so it refuses to run outside a loopback-only network namespace: run it with
 //! `tests/harness` (which uses `scripts/netns-run`). See `tests/README.md` and `--help`.
 
+mod hosts;
 mod options;
 mod report;
 mod supervisor;
@@ -178,6 +179,7 @@ fn node_commands(o: &Options, binaries: &Binaries, out: &Path, record: bool) -> 
             robot,
             program: executable(binaries, role),
             args: all,
+            host: o.hosts.then(|| hosts::host_of(role, robot)),
         });
     };
     let s = |v: &str| v.to_owned();
@@ -1061,6 +1063,10 @@ fn run() -> Result<ExitCode> {
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
+    if o.hosts && !hosts::inside() {
+        hosts::build(o.robots, o.netem.as_deref())?;
+        return Err(hosts::reexec_in_workstation());
+    }
     let binaries = match &o.binaries {
         Some(b) => b.clone(),
         None => default_binaries()?,

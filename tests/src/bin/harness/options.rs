@@ -110,6 +110,13 @@ pub struct Options {
     /// rollouts repeated until N had no TAMP failure); `--episodes` is then ignored and each
     /// robot runs at most `2 N` episodes.
     pub until_valid: Option<u32>,
+    /// Run across hosts: a network namespace for the workstation (planner, queue, operator,
+    /// recorders, the harness itself) and one per robot (its simulator, gate, perception,
+    /// policy runner), on a bridge (issue 18; `hosts.rs`).
+    pub hosts: bool,
+    /// With `hosts`: a `tc netem` discipline on each robot's link, both ways (e.g.
+    /// `delay 20ms 10ms loss 2%`).
+    pub netem: Option<String>,
 }
 
 impl Default for Options {
@@ -136,6 +143,8 @@ impl Default for Options {
             noise_level: 0,
             policy: None,
             until_valid: None,
+            hosts: false,
+            netem: None,
         }
     }
 }
@@ -216,6 +225,12 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
   --noise-level L      reset pose noise of objects/ground_truth: 0 none, 1 L1 (5 mm / 5 deg),
                        2 L2 (10 mm / 10 deg); the gates' and simulators' noise_level (default 0)
   --record             gates record and recorders run (needs the bags recorder)
+  --hosts              run across hosts: one network namespace for the workstation (planner,
+                       queue, operator, recorders, this harness) and one per robot
+                       (simulator, gate, perception, policy runner), veth pairs on a bridge,
+                       inside the private namespace; needs root (issue 18)
+  --netem SPEC         with --hosts: `tc qdisc ... netem SPEC` on every robot's link, both
+                       ways (e.g. --netem 'delay 20ms 10ms loss 2%')
   --respawn            restart a node that exits during the run (as launch's respawn)
   --respawn-delay-s T  wait T s before restarting it (default 0)
   --startup-timeout-s T  longest wait for the nodes to come up (default 60)
@@ -386,6 +401,21 @@ where
                 o.until_valid = Some(n);
             }
             "--record" => o.record = true,
+            "--hosts" => o.hosts = true,
+            "--netem" => {
+                let v = value(&name)?;
+                let ok = !v.trim().is_empty()
+                    && v.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || " .%_-".contains(c));
+                if !ok {
+                    return Err(bad(
+                        &name,
+                        &v,
+                        "a netem discipline, e.g. 'delay 20ms 10ms loss 2%' (letters, digits, spaces, . % _ -)",
+                    ));
+                }
+                o.netem = Some(v);
+            }
             "--respawn" => o.respawn = true,
             "--up" => o.up = true,
             "--only" => {
@@ -421,6 +451,13 @@ where
             "--release" => {}
             _ => return Err(OptionsError::Unknown(arg)),
         }
+    }
+    if o.netem.is_some() && !o.hosts {
+        return Err(bad(
+            "--netem",
+            o.netem.as_deref().unwrap_or_default(),
+            "only with --hosts",
+        ));
     }
     match (&o.policy, o.mode) {
         (None, m) if m.uses_policy() && !o.up => {
@@ -573,6 +610,8 @@ mod tests {
         assert!(err(&["--time-scale", "NaN"]).contains("(0, 1000]"));
         assert!(err(&["--time-limit-s", "-1"]).contains("> 0"));
         assert!(err(&["--respawn-delay-s", "-1"]).contains("[0, 3600]"));
+        assert!(err(&["--netem", "delay 20ms"]).contains("only with --hosts"));
+        assert!(err(&["--hosts", "--netem", "delay 1ms; reboot"]).contains("--netem"));
         assert!(err(&["--task", "../x"]).contains("letters"));
         assert!(err(&["--only", "sim_robot,gate"]).contains("unknown role `gate`"));
         assert!(err(&["--node-arg", "nope"]).contains("ROLE:ARG"));

@@ -24,6 +24,8 @@ pub struct NodeCommand {
     pub program: PathBuf,
     /// Its arguments (`--ros-args ...`).
     pub args: Vec<String>,
+    /// The network namespace it runs in (`--hosts`: `ip netns exec HOST`), or the harness's.
+    pub host: Option<String>,
 }
 
 impl NodeCommand {
@@ -37,7 +39,10 @@ impl NodeCommand {
 
     /// The command line, as a shell would show it.
     pub fn display(&self) -> String {
-        std::iter::once(self.program.display().to_string())
+        self.host
+            .iter()
+            .map(|h| format!("ip netns exec {h}"))
+            .chain(std::iter::once(self.program.display().to_string()))
             .chain(self.args.iter().cloned())
             .collect::<Vec<_>>()
             .join(" ")
@@ -140,17 +145,18 @@ impl Supervisor {
         // The parent-death signal is set in the child between fork and exec; the standard
         // library's pre_exec hook would need unsafe code (forbidden here), so `setpriv` sets
         // it and then executes the node (same process, same pid, same process group).
-        let mut cmd = match &self.setpriv {
-            Some(setpriv) => {
-                let mut c = Command::new(setpriv);
-                c.arg("--pdeathsig")
-                    .arg("KILL")
-                    .arg("--")
-                    .arg(&command.program);
-                c
-            }
-            None => Command::new(&command.program),
-        };
+        // `ip netns exec` executes its command in place too (`--hosts`).
+        let mut chain: Vec<std::ffi::OsString> = Vec::new();
+        if let Some(host) = &command.host {
+            chain.extend(["ip", "netns", "exec", host.as_str()].map(Into::into));
+        }
+        if let Some(setpriv) = &self.setpriv {
+            chain.push(setpriv.clone().into());
+            chain.extend(["--pdeathsig", "KILL", "--"].map(Into::into));
+        }
+        chain.push(command.program.clone().into());
+        let mut cmd = Command::new(&chain[0]);
+        cmd.args(&chain[1..]);
         cmd.args(&command.args)
             .envs(ISOLATED_ENV.iter().copied())
             .stdin(Stdio::null())
