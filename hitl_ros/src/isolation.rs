@@ -84,18 +84,24 @@ pub fn current_interfaces() -> Result<Vec<String>, IsolationError> {
     interfaces_from(Path::new(PROC_NET_DEV))
 }
 
-/// The name prefix of the interfaces that `tests/harness --hosts` creates inside the private
-/// namespace (veth pairs `hitlh<k>`/`hitlb<k>` and the bridge `hitlbr0` joining its host
-/// namespaces, never a physical interface): the guard lets them pass as it lets `lo` pass.
-pub const HOSTS_INTERFACE_PREFIX: &str = "hitl";
+/// Whether `name` is one of the links that `tests/harness --hosts` creates inside the private
+/// namespace between its host namespaces (the bridge `hitlbr0`, veth ends `hitlb<k>` and
+/// `hitlh<k>`; never a physical interface): the guard lets them pass as it lets `lo` pass.
+pub fn is_private_hosts_link(name: &str) -> bool {
+    name == "hitlbr0"
+        || ["hitlb", "hitlh"].iter().any(|p| {
+            name.strip_prefix(p)
+                .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+        })
+}
 
 /// Ok if `interfaces` holds nothing but `lo` and the private hosts' links
-/// ([`HOSTS_INTERFACE_PREFIX`]).
+/// ([`is_private_hosts_link`]).
 pub fn check_loopback_only<S: AsRef<str>>(interfaces: &[S]) -> Result<(), IsolationError> {
     let others: Vec<String> = interfaces
         .iter()
         .map(|s| s.as_ref())
-        .filter(|name| *name != "lo" && !name.starts_with(HOSTS_INTERFACE_PREFIX))
+        .filter(|name| *name != "lo" && !is_private_hosts_link(name))
         .map(str::to_owned)
         .collect();
     if others.is_empty() {
@@ -174,6 +180,9 @@ wlp2s0:1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16
         // The links of `tests/harness --hosts` between its private host namespaces.
         assert!(check_loopback_only(&["lo", "hitlh3", "hitlbr0"]).is_ok());
         assert!(check_loopback_only(&["lo", "hitlh3", "eth0"]).is_err());
+        for other in ["hitl_veth0", "hitlh", "hitlbr1", "hitlb2x", "hitl"] {
+            assert!(check_loopback_only(&[other]).is_err(), "{other}");
+        }
         let err = check_loopback_only(&parse_proc_net_dev(HOST)).unwrap_err();
         let msg = err.to_string();
         assert!(

@@ -43,7 +43,15 @@ fn start(test: &str, args: &[&str]) -> (NodeProcess, PathBuf) {
     let out = std::env::temp_dir().join(format!("harness-hosts-{test}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let (out_s, bins_s) = (out.display().to_string(), bins.display().to_string());
-    let mut all: Vec<&str> = vec!["--hosts", "--record"];
+    let mut all: Vec<&str> = vec![
+        "--hosts",
+        "--record",
+        // Not under test here: a loaded CI host must not lose a robot to a stall.
+        "--node-arg",
+        "teleop_gate:-p",
+        "--node-arg",
+        "teleop_gate:robot_lost_timeout_s:=2.0",
+    ];
     all.extend_from_slice(args);
     all.extend_from_slice(&["--out", &out_s, "--bin-dir", &bins_s]);
     (NodeProcess::spawn("harness", &harness(), &all, &[]), out)
@@ -148,19 +156,7 @@ fn every_episode_succeeds_across_hosts() {
 #[test]
 fn a_robot_cut_off_mid_segment_halts_and_the_others_finish() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
-    let (mut h, out) = start(
-        "partition",
-        &[
-            "--robots",
-            "2",
-            "--episodes",
-            "2",
-            "--node-arg",
-            "teleop_gate:-p",
-            "--node-arg",
-            "teleop_gate:robot_lost_timeout_s:=2.0",
-        ],
-    );
+    let (mut h, out) = start("partition", &["--robots", "2", "--episodes", "2"]);
     h.wait_for_stderr("node(s) up after", STEP);
     let stderr = h.stderr();
     let ws_pid = pid_of(&stderr, "fleet_queue");

@@ -20,6 +20,7 @@
 
 mod hosts;
 mod options;
+mod procstat;
 mod report;
 mod supervisor;
 
@@ -130,6 +131,8 @@ struct State {
     status: Option<msg::FleetStatus>,
     status_at: Option<Instant>,
     first_goal: Option<(Instant, f64)>,
+    /// When the nodes were up and the goals began (the soak's clock).
+    t_start: Instant,
     last_result: Option<Instant>,
     notes: Vec<String>,
 }
@@ -781,10 +784,16 @@ fn progress_line(o: &Options, state: &State, t0: Instant) -> String {
         ),
         None => ("?".to_owned(), 0, 0.0),
     };
+    let of = match o.minutes {
+        Some(m) => format!(
+            " (soak: {:.1} of {m} min)",
+            state.t_start.elapsed().as_secs_f64() / 60.0
+        ),
+        None => format!("/{}", u64::from(o.robots) * u64::from(o.episodes)),
+    };
     format!(
-        "[{:7.1} s] {done}/{} episodes, {} running: {ok} ok, {tamp} TAMP fail, {human} human fail, {lost} lost | operator on {active}, queue {queue}, busy {busy:.0}%",
+        "[{:7.1} s] {done}{of} episodes, {} running: {ok} ok, {tamp} TAMP fail, {human} human fail, {lost} lost | operator on {active}, queue {queue}, busy {busy:.0}%",
         t0.elapsed().as_secs_f64(),
-        u64::from(o.robots) * u64::from(o.episodes),
         state.in_flight,
     )
 }
@@ -814,9 +823,13 @@ async fn robot_episodes(
     };
     // `--until-valid N`: goals go out while the valid episodes so far plus those in flight are
     // short of N (so the run ends with N, not more), at most 2 N per robot.
-    let more = |k: u32| match o.until_valid {
-        None => k < o.episodes,
-        Some(n) => {
+    let soak_end = o
+        .minutes
+        .map(|m| state.borrow().t_start + Duration::from_secs_f64(m * 60.0));
+    let more = |k: u32| match (soak_end, o.until_valid) {
+        (Some(end), _) => Instant::now() < end,
+        (None, None) => k < o.episodes,
+        (None, Some(n)) => {
             let st = state.borrow();
             k < n.saturating_mul(2) && st.valid_episodes() + st.in_flight < n as usize
         }
@@ -1197,6 +1210,7 @@ fn run() -> Result<ExitCode> {
         status: None,
         status_at: None,
         first_goal: None,
+        t_start: Instant::now(),
         last_result: None,
         notes,
     });
@@ -1210,6 +1224,25 @@ fn run() -> Result<ExitCode> {
         File::create(&episodes_path)
             .with_context(|| format!("creating {}", episodes_path.display()))?,
     );
+    // The soak: every process's memory and CPU once the first episode has ended (start-up
+    // and first-use allocations behind it), and again at the end.
+    let tracked: RefCell<Vec<procstat::Tracked>> = RefCell::new(Vec::new());
+    let track = |sup: &Supervisor| {
+        let now = Instant::now();
+        sup.nodes
+            .iter()
+            .filter_map(|n| Some((n.command.name(), n.pid()?)))
+            .chain(std::iter::once(("harness".to_owned(), std::process::id())))
+            .filter_map(|(name, pid)| {
+                Some(procstat::Tracked {
+                    start: procstat::sample(pid)?,
+                    name,
+                    pid,
+                    at: now,
+                })
+            })
+            .collect::<Vec<_>>()
+    };
     let sup = RefCell::new(sup);
     let tty = std::io::stderr().is_terminal();
     let t0 = Instant::now();
@@ -1226,6 +1259,12 @@ fn run() -> Result<ExitCode> {
             }
             supervise(&o, &mut sup.borrow_mut(), &state);
             watch_recorders(&sup.borrow(), &state);
+            if o.minutes.is_some()
+                && tracked.borrow().is_empty()
+                && state.borrow().last_result.is_some()
+            {
+                *tracked.borrow_mut() = track(&sup.borrow());
+            }
             while let Ok(Some((s, _))) = status_sub.take() {
                 let mut st = state.borrow_mut();
                 st.status = Some(s);
@@ -1283,6 +1322,37 @@ fn run() -> Result<ExitCode> {
         eprintln!();
     }
     let stop = state.borrow().stop.clone();
+    let processes: Vec<serde_json::Value> = tracked
+        .borrow()
+        .iter()
+        .map(|t| {
+            let end_pid = if t.name == "harness" {
+                Some(t.pid)
+            } else {
+                sup.borrow()
+                    .nodes
+                    .iter()
+                    .find(|n| n.command.name() == t.name)
+                    .and_then(|n| n.pid())
+            };
+            t.report(end_pid)
+        })
+        .collect();
+    for p in &processes {
+        eprintln!(
+            "harness: soak: {:<28} RSS {:>7} → {:>7} kB ({:+.0} kB/h), CPU {:.1} %{}",
+            p["name"].as_str().unwrap_or(""),
+            p["rss_start_kb"],
+            p["rss_end_kb"],
+            p["rss_growth_kb_per_h"].as_f64().unwrap_or(f64::NAN),
+            p["cpu_percent"].as_f64().unwrap_or(f64::NAN),
+            if p["restarted"] == true {
+                " (restarted)"
+            } else {
+                ""
+            }
+        );
+    }
     eprintln!("harness: stopping {} node(s)", sup.borrow().nodes.len());
     let ended = sup.borrow_mut().shutdown(SHUTDOWN_GRACE);
     let mut st = state.into_inner();
@@ -1322,7 +1392,10 @@ fn run() -> Result<ExitCode> {
             st.notes.push(format!("fleet queue dropped {d}"));
         }
     }
-    let expected = u64::from(o.robots) * u64::from(o.episodes);
+    let expected = match o.minutes {
+        Some(_) => summary.episodes,
+        None => u64::from(o.robots) * u64::from(o.episodes),
+    };
     if summary.episodes < expected && stop != Some(Stop::Interrupted) {
         st.notes
             .push(format!("{} of {expected} episodes ran", summary.episodes));
@@ -1340,6 +1413,10 @@ fn run() -> Result<ExitCode> {
     full["episodes_per_robot"] = o.episodes.into();
     full["observation"] = o.observation.name().into();
     full["noise_level"] = o.noise_level.into();
+    if let Some(m) = o.minutes {
+        full["soak_minutes"] = m.into();
+        full["processes"] = processes.into();
+    }
     if let Some(p) = &prediction {
         full["fleet_rule_exact"] = p.fleet_rule_exact.into();
         full["fleet_rule_robots"] = p.fleet_rule_robots.into();

@@ -117,6 +117,9 @@ pub struct Options {
     /// With `hosts`: a `tc netem` discipline on each robot's link, both ways (e.g.
     /// `delay 20ms 10ms loss 2%`).
     pub netem: Option<String>,
+    /// The soak: keep every robot cycling episodes for this many minutes (`--episodes` is then
+    /// ignored) and report each process's memory and CPU at the start and the end.
+    pub minutes: Option<f64>,
 }
 
 impl Default for Options {
@@ -145,6 +148,7 @@ impl Default for Options {
             until_valid: None,
             hosts: false,
             netem: None,
+            minutes: None,
         }
     }
 }
@@ -225,6 +229,9 @@ usage: tests/harness [options]            (runs inside scripts/netns-run; builds
   --noise-level L      reset pose noise of objects/ground_truth: 0 none, 1 L1 (5 mm / 5 deg),
                        2 L2 (10 mm / 10 deg); the gates' and simulators' noise_level (default 0)
   --record             gates record and recorders run (needs the bags recorder)
+  --minutes M          the soak: keep every robot cycling episodes for M minutes (--episodes
+                       ignored); summary.json and stderr report each process's RSS at the
+                       start and the end (growth per hour) and its CPU share
   --hosts              run across hosts: one network namespace for the workstation (planner,
                        queue, operator, recorders, this harness) and one per robot
                        (simulator, gate, perception, policy runner), veth pairs on a bridge,
@@ -402,6 +409,14 @@ where
             }
             "--record" => o.record = true,
             "--hosts" => o.hosts = true,
+            "--minutes" => {
+                let v = value(&name)?;
+                let m: f64 = parse_num(&name, &v)?;
+                if !(m.is_finite() && m > 0.0 && m <= 10080.0) {
+                    return Err(bad(&name, &v, "minutes in (0, 10080]"));
+                }
+                o.minutes = Some(m);
+            }
             "--netem" => {
                 let v = value(&name)?;
                 let ok = !v.trim().is_empty()
@@ -611,6 +626,7 @@ mod tests {
         assert!(err(&["--time-limit-s", "-1"]).contains("> 0"));
         assert!(err(&["--respawn-delay-s", "-1"]).contains("[0, 3600]"));
         assert!(err(&["--netem", "delay 20ms"]).contains("only with --hosts"));
+        assert!(err(&["--minutes", "0"]).contains("(0, 10080]"));
         assert!(err(&["--hosts", "--netem", "delay 1ms; reboot"]).contains("--netem"));
         assert!(err(&["--task", "../x"]).contains("letters"));
         assert!(err(&["--only", "sim_robot,gate"]).contains("unknown role `gate`"));

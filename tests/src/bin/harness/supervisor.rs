@@ -62,6 +62,13 @@ pub struct Supervised {
     pub restarts: u32,
 }
 
+impl Supervised {
+    /// The pid of its current process, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+}
+
 /// A node process that ended on its own.
 #[derive(Debug, Clone)]
 pub struct Exit {
