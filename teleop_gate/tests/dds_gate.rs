@@ -204,6 +204,33 @@ fn the_gate_runs_an_episode_on_sim_robot_hands_off_to_the_operator_and_survives_
         "no motion after input resumed"
     );
     assert_eq!(peer.phase(), Some(msg::RobotStatus::HUMAN));
+    // Twists stamped 2 s ago arrive fresh but are too old on the gate's clock (issue 18:
+    // `max_input_age_s` 0.5): dropped, the arm halts as without input. Stamped 50 ms ago,
+    // they move it again.
+    peer.pump_for(
+        Duration::from_millis(300),
+        Duration::from_millis(20),
+        |_| {},
+    );
+    let still = peer.ee_m;
+    peer.pump_for(Duration::from_millis(500), Duration::from_millis(20), |p| {
+        p.operator_twist_aged([0.0, 0.05, 0.0], 2.0)
+    });
+    assert!(
+        dist(still, peer.ee_m) < 1e-4,
+        "twists stamped 2 s ago moved the arm {} m",
+        dist(still, peer.ee_m)
+    );
+    procs
+        .get("teleop_gate")
+        .wait_for_stderr("dropped an operator twist stamped 2.0", STEP);
+    peer.pump_for(Duration::from_millis(500), Duration::from_millis(20), |p| {
+        p.operator_twist_aged([0.0, 0.05, 0.0], 0.05)
+    });
+    assert!(
+        peer.ee_m[1] - still[1] > 0.01,
+        "twists stamped 50 ms ago did not move the arm"
+    );
 
     // "Segment done": release (no demo: the effect does not hold), replan, planner fails.
     peer.segment_done();

@@ -528,6 +528,21 @@ impl Peer {
         self.twist_pub.publish(m).expect("twist published");
     }
 
+    /// Publishes one operator twist stamped `age_s` before the system clock (the gate's, without
+    /// `use_sim_time`).
+    pub fn operator_twist_aged(&self, linear: [f64; 3], age_s: f64) {
+        let mut m = geometry_msgs::TwistStamped::default();
+        (m.twist.linear.x, m.twist.linear.y, m.twist.linear.z) = (linear[0], linear[1], linear[2]);
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .expect("a clock after 1970")
+            .as_secs_f64()
+            - age_s;
+        m.header.stamp.sec = now.floor() as i32;
+        m.header.stamp.nanosec = ((now - now.floor()) * 1e9) as u32;
+        self.twist_pub.publish(m).expect("twist published");
+    }
+
     /// Publishes one operator twist on `/operator/delta_twist_cmds` (the queue routes it).
     pub fn operator_via_queue(&self, linear: [f64; 3]) {
         let mut m = geometry_msgs::TwistStamped::default();

@@ -124,6 +124,10 @@ fn spec() -> NodeSpec {
             .units("s")
             .range_f64(0.01, 1.0)
             .describe("operator or policy input older than this stops forwarding; the arm is halted"),
+        ParamDecl::double("max_input_age_s", 0.5)
+            .units("s")
+            .range_f64(0.0, 60.0)
+            .describe("an operator twist stamped more than this before (or after) the gate's clock is dropped, however fresh its arrival: a burst queued across a network, a clock offset across hosts beyond this; 0: off; unstamped twists (stamp 0) pass"),
         ParamDecl::double("robot_lost_timeout_s", 0.5)
             .units("s")
             .range_f64(0.05, 60.0)
@@ -434,6 +438,11 @@ struct Gate {
     next_heartbeat_s: f64,
     /// When the loop last ran (gate clock, s): a long gap is a stalled host (issue 15).
     last_spin_s: f64,
+    /// `max_input_age_s` (0: off).
+    max_input_age_s: f64,
+    /// Operator twists dropped for their stamp's age, and when that was last logged.
+    aged_twists: u64,
+    aged_logged_s: f64,
 }
 
 /// A header stamp in seconds.
@@ -879,6 +888,26 @@ impl Gate {
             (&self.io.policy_twist, Source::Policy),
         ] {
             while let Ok(Some((m, _))) = sub.take() {
+                // Issue 18: a twist stamped too far from this gate's clock is dropped (it then
+                // does not count as fresh input, so the stale rule halts the arm).
+                let stamp = stamp_s(&m.header);
+                let age = now - stamp;
+                if source == Source::Operator
+                    && self.max_input_age_s > 0.0
+                    && stamp > 0.0
+                    && !(age.abs() <= self.max_input_age_s)
+                {
+                    self.aged_twists += 1;
+                    if now - self.aged_logged_s >= 1.0 {
+                        log::warn!(
+                            "dropped an operator twist stamped {age:.3} s before this gate's clock (max_input_age_s {}; {} dropped so far): late input or clocks out of step across hosts",
+                            self.max_input_age_s,
+                            self.aged_twists
+                        );
+                        self.aged_logged_s = now;
+                    }
+                    continue;
+                }
                 events.push(Event::Twist {
                     time_s: now,
                     source,
@@ -1599,6 +1628,9 @@ fn run() -> Result<ExitCode> {
         next_tick_s: f64::NEG_INFINITY,
         next_heartbeat_s: f64::NEG_INFINITY,
         last_spin_s: f64::NEG_INFINITY,
+        max_input_age_s: p.f64("max_input_age_s")?,
+        aged_twists: 0,
+        aged_logged_s: f64::NEG_INFINITY,
         node,
     };
     log::info!(
