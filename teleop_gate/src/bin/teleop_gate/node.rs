@@ -895,7 +895,7 @@ impl Gate {
                 if source == Source::Operator
                     && self.max_input_age_s > 0.0
                     && stamp > 0.0
-                    && !(age.abs() <= self.max_input_age_s)
+                    && (!age.is_finite() || age.abs() > self.max_input_age_s)
                 {
                     self.aged_twists += 1;
                     if now - self.aged_logged_s >= 1.0 {
