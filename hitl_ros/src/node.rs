@@ -137,6 +137,8 @@ pub struct RosNode {
     params: Arc<Mutex<Params>>,
     // Counted by the DDS watchdog while the participant lives; dropped first in `Drop`.
     watched: Option<crate::watchdog::Watched>,
+    // Its entry among the `/rosout` publishers of log records.
+    rosout_id: u64,
 }
 
 impl std::fmt::Debug for RosNode {
@@ -218,8 +220,14 @@ pub fn create_node(config: &NodeConfig, isolation: Isolation) -> Result<RosNode,
             }
         })
         .map_err(|e| dds(format!("the spinner thread of {fqn}"))(CreateError::Io(e)))?;
+    let rosout_id = ROSOUT_IDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    ROSOUT
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .push((rosout_id, node.logging_handle()));
     log::debug!("node {fqn} up on domain {}", config.domain_id());
     Ok(RosNode {
+        rosout_id,
         node: Some(node),
         context,
         spinner: Some(handle),
@@ -415,6 +423,10 @@ impl Drop for RosNode {
     fn drop(&mut self) {
         // No longer counted: its participant's threads may end from here on.
         drop(self.watched.take());
+        ROSOUT
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .retain(|(id, _)| *id != self.rosout_id);
         // Dropping the node tells its spinner to stop; then wait for the spinner thread, so
         // that the participant is closed (and peers told) before the context goes.
         drop(self.node.take());
@@ -480,9 +492,6 @@ pub fn start(spec: &NodeSpec) -> Result<Option<NodeConfig>, InitError> {
 /// DDS libraries at warn unless named, nothing with `--disable-stdout-logs`. Call once, first
 /// thing in `main`; later calls do nothing.
 pub fn init_logging(log: &LogConfig) {
-    if !log.stdout {
-        return;
-    }
     let mut builder = env_logger::Builder::new();
     builder.filter_level(log::LevelFilter::Info);
     for target in EXTERNAL_LOG_TARGETS {
@@ -516,9 +525,57 @@ pub fn init_logging(log: &LogConfig) {
     let inner = builder.build();
     let max = inner.filter();
     // A second call (tests, or a binary that calls it twice) keeps the first logger.
-    if log::set_boxed_logger(Box::new(QuietLogger { inner })).is_ok() {
+    let logger = QuietLogger {
+        inner,
+        stdout: log.stdout,
+    };
+    if log::set_boxed_logger(Box::new(logger)).is_ok() {
         log::set_max_level(max);
     }
+}
+
+/// The node whose `/rosout` publisher gets this process's log records (the first live one;
+/// issue 17): records go to `/rosout` as rcl's do, unless `--disable-rosout-logs`.
+static ROSOUT: Mutex<Vec<(u64, ros2_client::rosout::NodeLoggingHandle)>> = Mutex::new(Vec::new());
+static ROSOUT_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Log targets never forwarded to `/rosout`: the DDS stack's own records (publishing them
+/// would log again from inside the publisher).
+fn forwarded_to_rosout(target: &str) -> bool {
+    !EXTERNAL_LOG_TARGETS
+        .iter()
+        .any(|t| target == *t || target.starts_with(&format!("{t}::")))
+}
+
+/// `record` on `/rosout`, through the first registered node (skipped while another record is
+/// being published, so that nothing recurses).
+fn to_rosout(record: &log::Record<'_>) {
+    use ros2_client::ros2::LogLevel;
+    use ros2_client::rosout::RosoutRaw;
+    if !forwarded_to_rosout(record.target()) {
+        return;
+    }
+    let Ok(nodes) = ROSOUT.try_lock() else {
+        return;
+    };
+    let Some((_, handle)) = nodes.first() else {
+        return;
+    };
+    let level = match record.level() {
+        log::Level::Error => LogLevel::Error,
+        log::Level::Warn => LogLevel::Warn,
+        log::Level::Info => LogLevel::Info,
+        log::Level::Debug | log::Level::Trace => LogLevel::Debug,
+    };
+    handle.rosout_raw(
+        ros2_client::builtin_interfaces::Time::now(),
+        level,
+        handle.base_name(),
+        &record.args().to_string(),
+        record.file().unwrap_or(""),
+        record.module_path().unwrap_or(""),
+        record.line().unwrap_or(0),
+    );
 }
 
 /// env_logger without ros2-client's benign "not known to node" errors: its
@@ -527,6 +584,8 @@ pub fn init_logging(log: &LogConfig) {
 /// skips work nobody subscribes to (the simulator's cameras) calls every control step.
 struct QuietLogger {
     inner: env_logger::Logger,
+    /// `--enable-stdout-logs` (the default): also on stderr.
+    stdout: bool,
 }
 
 /// Whether `record` is one of ros2-client's benign count errors (see [`QuietLogger`]).
@@ -546,7 +605,10 @@ impl log::Log for QuietLogger {
 
     fn log(&self, record: &log::Record<'_>) {
         if self.inner.matches(record) && !is_benign_count_error(record) {
-            self.inner.log(record);
+            if self.stdout {
+                self.inner.log(record);
+            }
+            to_rosout(record);
         }
     }
 
