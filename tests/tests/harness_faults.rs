@@ -72,6 +72,16 @@ fn peer() -> RosNode {
     hitl_ros::testing::create_isolated_node(&config).expect("an isolated peer node")
 }
 
+/// `/fleet/status` for the peer `node` (latched: the current one at once).
+fn fleet_status(node: &mut RosNode) -> Subscription<msg::FleetStatus> {
+    node.create_subscription(
+        "/fleet/status",
+        msg::FleetStatus::message_type_name(),
+        &qos::latched(),
+    )
+    .unwrap()
+}
+
 fn pid_of(stderr: &str, node: &str) -> Pid {
     let pid = stderr
         .lines()
@@ -123,13 +133,7 @@ fn episodes(out: &Path) -> Vec<serde_json::Value> {
 fn a_robot_killed_mid_human_segment_is_dropped_within_1_s_and_the_others_finish() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let mut node = peer();
-    let status: Subscription<msg::FleetStatus> = node
-        .create_subscription(
-            "/fleet/status",
-            msg::FleetStatus::message_type_name(),
-            &qos::latched(),
-        )
-        .unwrap();
+    let status = fleet_status(&mut node);
     let (h, out) = start(
         "robot-lost",
         &["--robots", "2", "--episodes", "1", "--time-scale", "2"],
@@ -191,13 +195,7 @@ fn a_robot_killed_mid_human_segment_is_dropped_within_1_s_and_the_others_finish(
 fn the_arm_halts_within_0_2_s_when_operator_input_stops_and_the_segment_resumes_with_it() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let mut node = peer();
-    let status: Subscription<msg::FleetStatus> = node
-        .create_subscription(
-            "/fleet/status",
-            msg::FleetStatus::message_type_name(),
-            &qos::latched(),
-        )
-        .unwrap();
+    let status = fleet_status(&mut node);
     let ee: Subscription<PoseStamped> = node
         .create_subscription(
             "/robot_0/ee_pose",
@@ -300,13 +298,7 @@ fn the_arm_halts_within_0_2_s_when_operator_input_stops_and_the_segment_resumes_
 fn a_killed_planner_gives_tamp_failures_until_it_is_back_and_the_run_carries_on() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let mut node = peer();
-    let status: Subscription<msg::FleetStatus> = node
-        .create_subscription(
-            "/fleet/status",
-            msg::FleetStatus::message_type_name(),
-            &qos::latched(),
-        )
-        .unwrap();
+    let status = fleet_status(&mut node);
     // The planner is restarted 2 s after it dies; meanwhile a gate's plan request goes
     // unanswered for plan_timeout_s (1 s) and the episode is a TAMP_FAILURE.
     let (h, out) = start(
@@ -518,13 +510,7 @@ fn started_nodes(stderr: &str) -> Vec<(String, Pid)> {
 fn every_node_stopped_and_continued_still_receives_and_publishes() {
     tests::netns::enter_private_namespace().expect("a private network namespace");
     let mut node = peer();
-    let status: Subscription<msg::FleetStatus> = node
-        .create_subscription(
-            "/fleet/status",
-            msg::FleetStatus::message_type_name(),
-            &qos::latched(),
-        )
-        .unwrap();
+    let status = fleet_status(&mut node);
     tests::binaries::beside_harness(&harness(), &["recorder"]);
     let (h, out) = start(
         "stop-continue",
