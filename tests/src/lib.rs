@@ -69,6 +69,26 @@ pub mod netns {
     }
 }
 
+pub mod logs {
+    //! The node logs of a harness run (`OUT/logs/*.log`).
+
+    use std::path::Path;
+
+    /// Panics, naming the log and showing it, if any node log under `out/logs` contains one of
+    /// `needles`.
+    pub fn assert_none_contains(out: &Path, needles: &[&str]) {
+        let dir = out.join("logs");
+        let entries = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("cannot read {}: {e}", dir.display()));
+        for log in entries.flatten() {
+            let text = std::fs::read_to_string(log.path()).unwrap_or_default();
+            if let Some(n) = needles.iter().find(|n| text.contains(**n)) {
+                panic!("{} contains {n:?}:\n{text}", log.path().display());
+            }
+        }
+    }
+}
+
 pub mod binaries {
     //! Paths of the binaries under test.
 

@@ -82,18 +82,12 @@ fn fleet_status(node: &mut RosNode) -> Subscription<msg::FleetStatus> {
     .unwrap()
 }
 
+/// The pid the harness printed for `node` (the first start).
 fn pid_of(stderr: &str, node: &str) -> Pid {
-    let pid = stderr
-        .lines()
-        .find_map(|l| {
-            l.strip_prefix(&format!("harness: started {node} (pid "))?
-                .split(')')
-                .next()?
-                .parse::<i32>()
-                .ok()
-        })
-        .unwrap_or_else(|| panic!("no pid for {node} in:\n{stderr}"));
-    Pid::from_raw(pid)
+    started_nodes(stderr)
+        .into_iter()
+        .find_map(|(name, pid)| (name == node).then_some(pid))
+        .unwrap_or_else(|| panic!("no pid for {node} in:\n{stderr}"))
 }
 
 fn status_where(
@@ -562,13 +556,6 @@ fn every_node_stopped_and_continued_still_receives_and_publishes() {
         .collect();
     assert_eq!(outcomes, ["SUCCESS"; 3], "{}", f.stderr);
     assert!(f.status.success(), "{}: {}", f.status, f.stderr);
-    for log in std::fs::read_dir(out.join("logs")).unwrap().flatten() {
-        let text = std::fs::read_to_string(log.path()).unwrap_or_default();
-        assert!(
-            !text.contains("poll failed") && !text.contains("Failed in waiting of poll"),
-            "{}:\n{text}",
-            log.path().display()
-        );
-    }
+    tests::logs::assert_none_contains(&out, &["poll failed", "Failed in waiting of poll"]);
     let _ = std::fs::remove_dir_all(out);
 }

@@ -104,14 +104,7 @@ fn episodes(out: &Path) -> Vec<serde_json::Value> {
 }
 
 fn assert_no_panic_in_logs(out: &Path) {
-    for log in std::fs::read_dir(out.join("logs")).unwrap().flatten() {
-        let text = std::fs::read_to_string(log.path()).unwrap_or_default();
-        assert!(
-            !text.contains("panicked") && !text.contains("a DDS participant died"),
-            "{}:\n{text}",
-            log.path().display()
-        );
-    }
+    tests::logs::assert_none_contains(out, &["panicked", "a DDS participant died"]);
 }
 
 /// Across hosts every episode succeeds and records; the robots' nodes ran on their hosts and
