@@ -542,9 +542,11 @@ static ROSOUT_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::
 /// Log targets never forwarded to `/rosout`: the DDS stack's own records (publishing them
 /// would log again from inside the publisher).
 fn forwarded_to_rosout(target: &str) -> bool {
-    !EXTERNAL_LOG_TARGETS
-        .iter()
-        .any(|t| target == *t || target.starts_with(&format!("{t}::")))
+    !EXTERNAL_LOG_TARGETS.iter().any(|t| {
+        target
+            .strip_prefix(t)
+            .is_some_and(|rest| rest.is_empty() || rest.starts_with("::"))
+    })
 }
 
 /// `record` on `/rosout`, through the first registered node (skipped while another record is
